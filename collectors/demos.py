@@ -1,0 +1,56 @@
+"""Demo collection: run a (scripted) policy and keep its episodes in the in-memory format."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+
+from .rollout import run_episodes
+
+__all__ = ["collect_demos"]
+
+
+def collect_demos(
+    env: EnvBase,
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    n: int,
+    *,
+    only_success: bool = True,
+    max_attempts: int | None = None,
+) -> list[TensorDictBase]:
+    """Collect ``n`` episodes of ``policy`` as TensorDicts of batch ``[T]``.
+
+    Args:
+        env: a robozoo env (batched envs collect in parallel).
+        policy: writes ``action`` (e.g. :func:`robozoo.collectors.make_expert`'s expert).
+        n: number of demos to return.
+        only_success: keep only successful episodes (MimicGen's filter), as data
+            generation does.
+        max_attempts: give up after this many episodes (default ``4 * n``) with an error
+            that reports the success rate seen, instead of looping forever.
+
+    Returns:
+        a list of ``n`` episodes in the in-memory episode format (docs/ARCHITECTURE.md).
+
+    >>> from robozoo.envs import make_env
+    >>> from robozoo.collectors import make_expert
+    >>> env = make_env("zoo:reach-2dof", num_envs=4)
+    >>> demos = collect_demos(env, make_expert(env), 3)
+    >>> len(demos), bool(demos[0]["next", "success"][-1])
+    (3, True)
+    """
+    max_attempts = 4 * n if max_attempts is None else max_attempts
+    kept: list[TensorDictBase] = []
+    tried = 0
+    for ep in run_episodes(env, policy, max_attempts, keep_steps=True):
+        tried += 1
+        if ep.success or not only_success:
+            kept.append(ep.steps)
+            if len(kept) == n:
+                return kept
+    raise RuntimeError(
+        f"collect_demos kept {len(kept)}/{n} demos after {tried} episodes on {getattr(env, 'spec', env)} "
+        f"(success rate {len(kept) / max(tried, 1):.0%}): raise max_attempts or check the expert"
+    )

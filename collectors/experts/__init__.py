@@ -1,0 +1,55 @@
+"""Scripted experts: TensorDictModules that solve a task from its observation keys.
+
+``make_expert(env)`` picks the expert for an env by its spec. Experts read only the
+TensorDict (observation, poses, gripper, subtask signals), never the simulator, so
+they also drive hardware whose poses come from a detector.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from tensordict.nn import TensorDictModuleBase
+
+__all__ = ["make_expert", "EXPERTS"]
+
+
+def _zoo(env):
+    from .zoo import ZooReachExpert
+
+    return ZooReachExpert(env.arm, env.max_delta)
+
+
+def _reacher(env):
+    from .reacher import ReacherExpert
+
+    return ReacherExpert()
+
+
+def _lift(env):
+    from .lift import LiftExpert
+
+    return LiftExpert()
+
+
+#: spec -> factory(env) -> expert module.
+EXPERTS: dict[str, Callable] = {
+    "zoo:reach-2dof": _zoo,
+    "zoo:reach-3dof": _zoo,
+    "zoo:reach-4dof": _zoo,
+    "dmc:reacher-easy": _reacher,
+    "dmc:reacher-hard": _reacher,
+    "robosuite:Lift": _lift,
+}
+
+
+def make_expert(env) -> TensorDictModuleBase:
+    """The scripted expert for ``env`` (looked up by ``env.spec``).
+
+    Raises:
+        KeyError: no expert for this task; the message lists the tasks that have one.
+    """
+    spec = getattr(env, "spec", None)
+    if spec not in EXPERTS:
+        raise KeyError(f"no scripted expert for env {spec!r}: experts exist for {sorted(EXPERTS)}")
+    return EXPERTS[spec](env)

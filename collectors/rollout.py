@@ -1,0 +1,122 @@
+"""Episode iteration shared by evaluation and demo collection.
+
+One stepping loop (TorchRL's ``step_and_maybe_reset``, as its Collector uses) serves
+batched and unbatched envs. Every batch slot runs a fixed quota of episodes, so short
+episodes (often the successful ones) are not over-counted in batched evaluation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = ["Episode", "run_episodes", "random_policy"]
+
+
+@dataclass
+class Episode:
+    """One finished episode.
+
+    Attributes:
+        ret: undiscounted return.
+        length: number of steps.
+        success: ``success`` was true at some step (robomimic's convention).
+        steps: the episode as a TensorDict of batch ``[T]`` (only when kept).
+        frames: RGB frames ``[H, W, 3]`` (only when rendering).
+    """
+
+    ret: float
+    length: int
+    success: bool
+    steps: TensorDictBase | None = None
+    frames: list = field(default_factory=list)
+
+
+def random_policy(env: EnvBase) -> Callable[[TensorDictBase], TensorDictBase]:
+    """A policy that samples the action spec uniformly."""
+
+    def policy(td: TensorDictBase) -> TensorDictBase:
+        return td.set("action", env.action_spec.rand())
+
+    return policy
+
+
+def run_episodes(
+    env: EnvBase,
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    episodes: int,
+    *,
+    keep_steps: bool = False,
+    render: int = 0,
+    deterministic: bool = True,
+    max_env_steps: int | None = None,
+) -> Iterator[Episode]:
+    """Run ``policy`` in ``env`` until ``episodes`` episodes have finished.
+
+    Args:
+        env: a TorchRL env, unbatched (``batch_size=[]``) or with one batch dim.
+        policy: maps a TensorDict to one with ``action`` set (a TensorDictModule).
+        episodes: how many episodes to yield.
+        keep_steps: attach each episode's steps (batch ``[T]``) to the result.
+        render: render frames of the first ``render`` episodes of slot 0 (needs
+            ``env.render_frame()``).
+        deterministic: run the policy under ``ExplorationType.DETERMINISTIC``.
+        max_env_steps: safety cap on total env steps (an error if hit, so a policy
+            that never finishes an episode cannot hang evaluation).
+
+    Yields:
+        :class:`Episode` s, in the order they finish.
+    """
+    if len(env.batch_size) > 1:
+        raise ValueError(f"run_episodes expects an env with at most one batch dim, got batch_size={env.batch_size}")
+    unbatched = len(env.batch_size) == 0
+    B = 1 if unbatched else env.batch_size[0]
+    quota = [episodes // B + (i < episodes % B) for i in range(B)]
+    done_count = [0] * B
+    ret = torch.zeros(B)
+    length = [0] * B
+    success = torch.zeros(B, dtype=torch.bool)
+    steps: list[list[TensorDictBase]] = [[] for _ in range(B)]
+    frames: list = []
+    rendered = 0
+    total, cap = 0, max_env_steps
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with set_exploration_type(mode), torch.no_grad():
+        td = env.reset()
+        while sum(done_count) < episodes:
+            td = policy(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            nxt = td.get("next")
+            ret += nxt.get("reward").reshape(B).float()
+            success |= nxt.get("success").reshape(B) if "success" in nxt.keys() else False
+            done = nxt.get("done").reshape(B)
+            if render and rendered < render:
+                frames.append(env.render_frame())
+            for i in range(B):
+                if done_count[i] >= quota[i]:
+                    continue
+                length[i] += 1
+                if keep_steps:
+                    steps[i].append((td if unbatched else td[i]).clone())
+                if done[i]:
+                    ep = Episode(float(ret[i]), length[i], bool(success[i]))
+                    if keep_steps:
+                        ep.steps = torch.stack(steps[i])
+                    if i == 0 and render and rendered < render:
+                        ep.frames, frames = frames, []
+                        rendered += 1
+                    done_count[i] += 1
+                    yield ep
+                    ret[i], length[i], success[i], steps[i] = 0.0, 0, False, []
+            total += B
+            if cap is not None and total >= cap:
+                raise RuntimeError(
+                    f"run_episodes hit max_env_steps={cap} with {sum(done_count)}/{episodes} episodes done: "
+                    "the policy never ends its episodes; check the env's max_steps/horizon"
+                )
+            td = td_next

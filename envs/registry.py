@@ -1,0 +1,100 @@
+"""``make_env(spec, **options)``: one entry point for every environment family.
+
+A spec is ``"<family>:<name>"``. Families are registered lazily by module path, so
+importing :mod:`robozoo.envs` does not import robosuite (seconds of numba compilation)
+unless a robosuite task is asked for.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from typing import Any, Callable
+
+from .base import EnvOptionError
+
+__all__ = ["make_env", "FAMILIES", "parse_spec"]
+
+#: family prefix -> "module:factory". Each factory is ``factory(name, **options)``.
+FAMILIES: dict[str, str] = {
+    "zoo": "robozoo.envs.zoo_arm:make_zoo_env",
+    "dmc": "robozoo.envs.dmc:make_dmc_env",
+    "robosuite": "robozoo.envs.robosuite_env:make_robosuite_env",
+}
+
+_EXAMPLES = "'zoo:reach-2dof', 'dmc:reacher-easy', 'robosuite:Lift'"
+
+
+def parse_spec(spec: str) -> tuple[str, str]:
+    """Split ``"family:name"``; raise :class:`EnvOptionError` naming the valid families.
+
+    >>> parse_spec("dmc:reacher-easy")
+    ('dmc', 'reacher-easy')
+    """
+    if not isinstance(spec, str):
+        raise EnvOptionError(f"env spec must be a string like {_EXAMPLES}, got {spec!r}")
+    family, sep, name = spec.partition(":")
+    if not sep or family not in FAMILIES or not name:
+        raise EnvOptionError(
+            f"unknown env spec {spec!r}: expected '<family>:<name>' with family one of "
+            f"{sorted(FAMILIES)}, e.g. {_EXAMPLES}"
+        )
+    return family, name
+
+
+def _factory(family: str) -> Callable[..., Any]:
+    module, _, attr = FAMILIES[family].partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def make_env(spec: str, **options: Any):
+    """Build a TorchRL env from a spec string.
+
+    Args:
+        spec: ``"zoo:reach-<N>dof"``, ``"dmc:<domain>-<task>"`` or ``"robosuite:<Env>"``.
+        **options: family options (see each factory's docstring). Unknown options raise
+            :class:`EnvOptionError` listing the valid ones. ``num_envs=K`` works for every
+            family: natively batched families (the zoo arms) step K copies in one call;
+            the others are stacked in a :class:`torchrl.envs.SerialEnv` of K envs.
+
+    Returns:
+        a :class:`robozoo.envs.base.RobozooEnv` (a ``torchrl.envs.EnvBase``), or a
+        ``SerialEnv`` carrying the same metadata attributes.
+
+    >>> env = make_env("zoo:reach-2dof", num_envs=4)
+    >>> tuple(env.batch_size)
+    (4,)
+    """
+    family, name = parse_spec(spec)
+    factory = _factory(family)
+    params = inspect.signature(factory).parameters
+    valid = [p for p in params if p != "name" and params[p].kind is inspect.Parameter.KEYWORD_ONLY]
+    native_batch = "num_envs" in valid
+    unknown = sorted(set(options) - set(valid) - {"num_envs"})
+    if unknown:
+        raise EnvOptionError(
+            f"unknown option(s) {unknown} for {spec!r}: valid options for '{family}:' envs are "
+            f"{sorted(set(valid) | {'num_envs'})}"
+        )
+    num_envs = options.get("num_envs")
+    if native_batch or num_envs is None:
+        return factory(name, **options)
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise EnvOptionError(f"num_envs must be a positive int or None (unbatched), got {num_envs!r}")
+    rest = {k: v for k, v in options.items() if k != "num_envs"}
+    return _serial(factory, name, num_envs, rest)
+
+
+def _serial(factory: Callable[..., Any], name: str, num_envs: int, options: dict[str, Any]):
+    """``num_envs`` envs in one SerialEnv, with the first env's metadata attributes."""
+    from torchrl.envs import SerialEnv
+
+    envs = [factory(name, **options) for _ in range(num_envs)]
+    batched = SerialEnv(num_envs, [(lambda e=e: e) for e in envs])
+    first = envs[0]
+    for attr in ("spec", "has_success", "language", "subtask_names", "object_names", "arm_names"):
+        setattr(batched, attr, getattr(first, attr))
+    batched.options = dict(options, num_envs=num_envs)
+    batched.env_args, batched.dataset_meta = first.env_args, first.dataset_meta
+    batched.render_frame = first.render_frame
+    return batched

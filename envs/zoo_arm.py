@@ -1,0 +1,448 @@
+"""``zoo:reach-<N>dof``: robozoo's own MuJoCo reaching arms, natively batched.
+
+The arms follow the Braccio-style arms of the MBRL thesis' numerical studies (see
+docs/ARCHITECTURE.md, "zoo arms"). Every number below is the task definition:
+
+============  =======================================  ==================================
+arm           joints (axis, range in degrees)          links (m)
+============  =======================================  ==================================
+reach-2dof    shoulder (x, 0..180), elbow (x, -150..150)  L = 0.125, 0.125; planar in y-z
+reach-3dof    base yaw (z, -90..90), shoulder (x, 15..165),  h = 0.07 base, L = 0.125, 0.125
+              elbow (x, -90..90)
+reach-4dof    reach-3dof + wrist (x, -90..90)          h = 0.07, L = 0.125, 0.125, 0.10
+============  =======================================  ==================================
+
+* Zero pose: every link points along +y; pitch joints turn +y towards +z (right hand
+  about +x), the yaw joint turns +y towards -x.
+* Action: joint deltas ``a in [-1, 1]^N``; the commanded step is ``a * max_delta``
+  (default 0.15 rad). Actuation noise: the executed step is
+  ``a * max_delta * (1 + eps)``, ``eps ~ U(-noise, noise)`` per joint and step
+  (``noise`` in ``[0, 0.2]``, i.e. 0-20 % of the commanded step). The target joint
+  angle is clipped to the joint range.
+* Dynamics: MuJoCo position servos (kp = 50 N m/rad, critically damped through joint
+  damping) track the commanded angle for ``frame_skip`` = 20 steps of 2 ms
+  (25 Hz control). Gravity is off: the servos are taken as gravity-compensated.
+* Target: a joint configuration drawn uniformly in the joint ranges, mapped through
+  forward kinematics, so every target is reachable. Start: another uniform draw.
+* Success: end effector within ``tolerance`` (default 0.01 m) of the target.
+  Reward: ``-distance`` (dense, default) or ``1[success]`` (``sparse=True``).
+  Episodes terminate on success (``terminate_on_success``) and truncate at
+  ``max_steps`` (default 50).
+* Observation (float32): ``[q (N), eef position (3), target position (3)]``.
+
+One step of the batched env advances all ``num_envs`` arms with a single call to
+``mujoco.rollout`` (C loop over arms and substeps), so TorchRL's per-call overhead is
+paid once per batch.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout as mj_rollout
+from tensordict import TensorDict, TensorDictBase
+
+from .base import EnvOptionError, RobozooEnv
+
+__all__ = ["ArmKinematics", "ARMS", "ZooReachEnv", "make_zoo_env"]
+
+
+@dataclass(frozen=True)
+class ArmKinematics:
+    """Kinematic description of one zoo arm; forward kinematics and IK in numpy.
+
+    Args:
+        yaw: whether the first joint is a base yaw (about z); the others are pitch (about x).
+        base_height: height of the first pitch joint above the base (m).
+        links: link lengths (m), one per pitch joint.
+        ranges: joint ranges in radians, ``[N, 2]``.
+    """
+
+    yaw: bool
+    base_height: float
+    links: tuple[float, ...]
+    ranges: tuple[tuple[float, float], ...]
+
+    @property
+    def dof(self) -> int:
+        return len(self.ranges)
+
+    @property
+    def low(self) -> np.ndarray:
+        return np.array([r[0] for r in self.ranges])
+
+    @property
+    def high(self) -> np.ndarray:
+        return np.array([r[1] for r in self.ranges])
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """End-effector poses, world frame.
+
+        Args:
+            q: joint angles ``[..., N]``.
+
+        Returns:
+            homogeneous poses ``[..., 4, 4]``: rotation ``Rz(yaw) @ Rx(sum of pitches)``,
+            translation the link tip.
+
+        >>> arm = ARMS["reach-2dof"]
+        >>> np.round(arm.fk(np.array([math.pi / 2, 0.0]))[:3, 3], 6).tolist()
+        [0.0, 0.0, 0.25]
+        """
+        q = np.asarray(q, dtype=np.float64)
+        psi = q[..., 0] if self.yaw else np.zeros(q.shape[:-1])
+        pitches = q[..., 1:] if self.yaw else q
+        phi = np.cumsum(pitches, axis=-1)  # absolute pitch of each link
+        L = np.asarray(self.links)
+        r = (L * np.cos(phi)).sum(-1)
+        z = self.base_height + (L * np.sin(phi)).sum(-1)
+        T = np.zeros((*q.shape[:-1], 4, 4))
+        cp, sp = np.cos(psi), np.sin(psi)
+        ct, st = np.cos(phi[..., -1]), np.sin(phi[..., -1])
+        # R = Rz(psi) @ Rx(theta)
+        T[..., 0, 0], T[..., 0, 1], T[..., 0, 2] = cp, -sp * ct, sp * st
+        T[..., 1, 0], T[..., 1, 1], T[..., 1, 2] = sp, cp * ct, -cp * st
+        T[..., 2, 1], T[..., 2, 2] = st, ct
+        T[..., 0, 3], T[..., 1, 3], T[..., 2, 3] = -sp * r, cp * r, z
+        T[..., 3, 3] = 1.0
+        return T
+
+    def ik(self, target: np.ndarray, q_init: np.ndarray, n_sweep: int = 90) -> np.ndarray:
+        """Joint angles that put the end effector on ``target``, within the joint ranges.
+
+        Analytic: the yaw faces the target (or leans back over the base), the last two
+        pitch links are solved as a 2-link arm; for the redundant 4-DoF arm the absolute
+        angle of the last link is swept over ``n_sweep`` values. Of all candidates, the
+        one inside the ranges and closest to ``q_init`` wins.
+
+        Args:
+            target: positions ``[..., 3]`` (world frame).
+            q_init: current joint angles ``[..., N]``.
+
+        Returns:
+            ``[..., N]`` joint angles (clipped to the ranges).
+        """
+        target = np.asarray(target, dtype=np.float64)
+        q_init = np.asarray(q_init, dtype=np.float64)
+        if len(self.links) == 2:
+            return self._ik_analytic(target, q_init)
+        # Redundant arm (yaw + 3 pitch links): the wrist point for each absolute angle phi
+        # of the last link, then the analytic 2-link solution for the wrist.
+        head = ArmKinematics(self.yaw, self.base_height, self.links[:2], self.ranges[:-1])
+        L3, best, best_cost = self.links[-1], None, None
+        yaw = np.arctan2(-target[..., 0], target[..., 1])
+        for phi in np.linspace(-np.pi, np.pi, n_sweep, endpoint=False):
+            for psi in (yaw, yaw + np.pi):  # facing the target, or leaning back over the base
+                d = L3 * np.cos(phi)  # horizontal reach of the last link along the arm plane
+                offset = np.stack([-np.sin(psi) * d, np.cos(psi) * d, np.full_like(psi, L3 * np.sin(phi))], -1)
+                qh = head._ik_analytic(target - offset, q_init[..., :-1], psi=psi)
+                wrist = (phi - qh[..., 1:].sum(-1) + np.pi) % (2 * np.pi) - np.pi
+                q = np.concatenate([qh, wrist[..., None]], -1)
+                err = np.linalg.norm(self.fk(q)[..., :3, 3] - target, axis=-1)
+                outside = ((q < self.low - 1e-6) | (q > self.high + 1e-6)).any(-1)
+                cost = np.abs(q - q_init).sum(-1) + 1e3 * (outside | (err > 1e-6))
+                if best is None:
+                    best, best_cost = q, cost
+                else:
+                    better = cost < best_cost
+                    best = np.where(better[..., None], q, best)
+                    best_cost = np.minimum(cost, best_cost)
+        return np.clip(best, self.low, self.high)
+
+    def _ik_analytic(self, target: np.ndarray, q_init: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
+        x, y, z = target[..., 0], target[..., 1], target[..., 2] - self.base_height
+        if self.yaw and psi is not None:  # yaw given: r is the reach along the arm plane
+            psi = (psi + np.pi) % (2 * np.pi) - np.pi
+            planes = [(psi, -x * np.sin(psi) + y * np.cos(psi))]
+        elif self.yaw:  # the planar sub-chain may face the target (r > 0) or lean back over the base
+            psi = np.arctan2(-x, y)
+            r = np.hypot(x, y)
+            flipped = (psi - np.pi + np.pi) % (2 * np.pi) - np.pi
+            planes = [(psi, r), (flipped, -r)]
+        else:
+            planes = [(None, y)]
+        L1, L2 = self.links
+        best, best_cost = None, None
+        for yaw, r in planes:
+            c2 = np.clip((r**2 + z**2 - L1**2 - L2**2) / (2 * L1 * L2), -1.0, 1.0)
+            for sign in (1.0, -1.0):
+                t2 = sign * np.arccos(c2)
+                t1 = np.arctan2(z, r) - np.arctan2(L2 * np.sin(t2), L1 + L2 * np.cos(t2))
+                t1 = (t1 + np.pi) % (2 * np.pi) - np.pi
+                t1 = np.where(t1 < self.ranges[-2][0] - 1e-9, t1 + 2 * np.pi, t1)
+                q = np.stack([t1, t2], -1) if yaw is None else np.stack([yaw, t1, t2], -1)
+                outside = ((q < self.low - 1e-6) | (q > self.high + 1e-6)).any(-1)
+                cost = np.abs(q - q_init).sum(-1) + 1e3 * outside
+                if best is None:
+                    best, best_cost = q, cost
+                else:
+                    better = cost < best_cost
+                    best = np.where(better[..., None], q, best)
+                    best_cost = np.minimum(cost, best_cost)
+        return np.clip(best, self.low, self.high)
+
+
+_D = math.radians
+#: The zoo arms (see the module docstring for the table).
+ARMS: dict[str, ArmKinematics] = {
+    "reach-2dof": ArmKinematics(False, 0.0, (0.125, 0.125), ((0.0, math.pi), (_D(-150), _D(150)))),
+    "reach-3dof": ArmKinematics(
+        True, 0.07, (0.125, 0.125), ((_D(-90), _D(90)), (_D(15), _D(165)), (_D(-90), _D(90)))
+    ),
+    "reach-4dof": ArmKinematics(
+        True,
+        0.07,
+        (0.125, 0.125, 0.10),
+        ((_D(-90), _D(90)), (_D(15), _D(165)), (_D(-90), _D(90)), (_D(-90), _D(90))),
+    ),
+}
+
+
+def arm_mjcf(arm: ArmKinematics, *, kp: float = 50.0, timestep: float = 0.002) -> str:
+    """The MJCF of one arm (+ a mocap target sphere), built from its kinematics."""
+    link_mass = 0.1
+
+    def damping(j: int) -> float:
+        """Critical damping 2 sqrt(kp I) for the outstretched inertia I beyond pitch link j."""
+        L = arm.links[j:]
+        inertia = sum(link_mass * (L[k] ** 2 / 12 + (sum(L[:k]) + L[k] / 2) ** 2) for k in range(len(L)))
+        return 2.0 * math.sqrt(kp * (inertia + 0.001))  # + armature
+
+    joints, body, indent, close = [], "", "    ", ""
+    axes = (["0 0 1"] if arm.yaw else []) + ["1 0 0"] * len(arm.links)
+    offsets = ([0.0] if arm.yaw else []) + [arm.base_height if arm.yaw else 0.0] + list(arm.links[:-1])
+    lengths = ([0.0] if arm.yaw else []) + list(arm.links)
+    for i, (axis, (lo, hi)) in enumerate(zip(axes, arm.ranges)):
+        pos = f"0 0 {offsets[i]}" if (arm.yaw and i == 1) else f"0 {offsets[i] if i else 0.0} 0"
+        geom = (
+            f'<geom type="capsule" fromto="0 0 0 0 {lengths[i]} 0" size="0.012" mass="{link_mass}"/>'
+            if lengths[i] > 0
+            else '<geom type="cylinder" size="0.03 0.035" pos="0 0 0.035" mass="0.3"/>'
+        )
+        body += f'{indent}<body name="link{i}" pos="{pos}">\n'
+        body += f'{indent}  <joint name="j{i}" axis="{axis}" range="{lo} {hi}" damping="{damping(max(i - arm.yaw, 0)):.4f}" armature="0.001"/>\n'
+        body += f"{indent}  {geom}\n"
+        close = f"{indent}</body>\n" + close
+        indent += "  "
+        joints.append(f"j{i}")
+    body += f'{indent}<site name="eef" pos="0 {arm.links[-1]} 0" size="0.01"/>\n'
+    actuators = "\n".join(
+        f'    <position joint="{j}" kp="{kp}" ctrlrange="{lo} {hi}"/>' for j, (lo, hi) in zip(joints, arm.ranges)
+    )
+    return f"""<mujoco model="zoo-arm">
+  <compiler angle="radian"/>
+  <option timestep="{timestep}" gravity="0 0 0" integrator="implicitfast"/>
+  <worldbody>
+    <light pos="0 0 1.5" dir="0 0 -1"/>
+    <geom type="plane" size="0.5 0.5 0.01" rgba=".9 .9 .9 1" contype="0" conaffinity="0"/>
+    <camera name="side" pos="0.6 0.12 0.18" xyaxes="0 1 0 -0.25 0 1"/>
+{body}{close}    <body name="target" mocap="true">
+      <geom type="sphere" size="0.01" rgba="1 0 0 0.6" contype="0" conaffinity="0"/>
+    </body>
+  </worldbody>
+  <actuator>
+{actuators}
+  </actuator>
+</mujoco>
+"""
+
+
+class ZooReachEnv(RobozooEnv):
+    """Batched reaching arm (see the module docstring for the task definition).
+
+    Args:
+        arm: an entry of :data:`ARMS`.
+        num_envs: number of arms stepped together (``batch_size=[num_envs]``);
+            ``None`` gives an unbatched env (``batch_size=[]``).
+        noise: uniform actuation noise level in ``[0, 0.2]`` (fraction of the step).
+        max_delta: joint step (rad) for an action of 1.
+        tolerance: success radius (m).
+        max_steps: episode length before truncation.
+        sparse: reward ``1[success]`` instead of ``-distance``.
+        terminate_on_success: end the episode when the target is reached.
+        frame_skip: MuJoCo steps per env step.
+        render_size: image side for :meth:`render_frame`.
+    """
+
+    # frame_skip is done inside _step (one rollout call); tells TorchRL not to wrap the env
+    # in a FrameSkipTransform, which it does for any env with a ``frame_skip`` attribute.
+    _has_frame_skip = True
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        num_envs: int | None = None,
+        noise: float = 0.0,
+        max_delta: float = 0.15,
+        tolerance: float = 0.01,
+        max_steps: int = 50,
+        sparse: bool = False,
+        terminate_on_success: bool = True,
+        frame_skip: int = 20,
+        render_size: int = 240,
+        device: str = "cpu",
+    ):
+        if not 0.0 <= noise <= 0.2:
+            raise EnvOptionError(f"noise must be in [0, 0.2] (0-20 % of the commanded step), got {noise}")
+        if num_envs is not None and (not isinstance(num_envs, int) or num_envs < 1):
+            raise EnvOptionError(f"num_envs must be a positive int or None (unbatched), got {num_envs!r}")
+        for opt, val in (("max_delta", max_delta), ("tolerance", tolerance), ("max_steps", max_steps), ("frame_skip", frame_skip)):
+            if not val > 0:
+                raise EnvOptionError(f"{opt} must be > 0, got {val!r}")
+        super().__init__(device=device, batch_size=[] if num_envs is None else [num_envs])
+        self.spec, self.arm = f"zoo:{name}", ARMS[name]
+        self.options = dict(
+            num_envs=num_envs, noise=noise, max_delta=max_delta, tolerance=tolerance, max_steps=max_steps,
+            sparse=sparse, terminate_on_success=terminate_on_success, frame_skip=frame_skip,
+        )
+        self.noise, self.max_delta, self.tolerance, self.max_steps = noise, max_delta, tolerance, max_steps
+        self.sparse, self.terminate_on_success, self.frame_skip = sparse, terminate_on_success, frame_skip
+        self.render_size = render_size
+        self.language = "move the end effector to the red target"
+        self.subtask_names, self.object_names, self.arm_names = ("reached",), ("target",), ("arm",)
+
+        self.model = mujoco.MjModel.from_xml_string(arm_mjcf(self.arm))
+        self.data = mujoco.MjData(self.model)
+        self._nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self._nb = 1 if num_envs is None else num_envs
+        n = self.arm.dof
+        self._state = np.zeros((self._nb, self._nstate))
+        self._out = np.zeros((self._nb, frame_skip, self._nstate))  # rollout's output buffer
+        self._ctrl = np.zeros((self._nb, frame_skip, n))
+        self._roller = mj_rollout.Rollout(nthread=0)
+        self._models, self._datas = [self.model] * self._nb, [self.data]
+        self._ctrl_spec = int(mujoco.mjtState.mjSTATE_CTRL)
+        self._target = np.zeros((self._nb, 3))
+        self._t = np.zeros(self._nb, dtype=np.int64)
+        self._rng = np.random.default_rng()
+        self._low, self._high = self.arm.low, self.arm.high
+        self._renderer = None
+        self._build_specs(obs_dim=n + 6, action_low=-1.0, action_high=1.0, action_dim=n, state_dim=self._nstate + 3)
+
+    @property
+    def q(self) -> np.ndarray:
+        """Joint angles ``[num_envs, N]`` (a view into the state)."""
+        return self._state[:, 1 : 1 + self.arm.dof]
+
+    # -- TorchRL API -----------------------------------------------------------------
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        idx = np.arange(self._nb) if mask is None else np.flatnonzero(mask.reshape(self._nb).numpy())
+        k, n = len(idx), self.arm.dof
+        q0 = self._rng.uniform(self._low, self._high, size=(k, n))
+        qt = self._rng.uniform(self._low, self._high, size=(k, n))
+        self._target[idx] = self.arm.fk(qt)[:, :3, 3]
+        st = np.zeros((k, self._nstate))
+        st[:, 1 : 1 + n] = q0  # time 0, qpos q0, qvel 0
+        self._state[idx] = st
+        self._t[idx] = 0
+        td = self._observe()
+        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool)
+        td.update({"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()})
+        return td
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        a = tensordict.get("action").reshape(self._nb, -1).numpy().astype(np.float64)
+        step = np.clip(a, -1.0, 1.0) * self.max_delta
+        if self.noise > 0:
+            step = step * (1.0 + self._rng.uniform(-self.noise, self.noise, size=step.shape))
+        self._ctrl[:] = np.clip(self.q + step, self._low, self._high)[:, None, :]
+        # One C call steps every arm frame_skip times (no Python loop over arms or substeps).
+        self._roller.rollout(
+            self._models, self._datas, self._state, self._ctrl, skip_checks=True, nstep=self.frame_skip,
+            control_spec=self._ctrl_spec, state=self._out, initial_warmstart=None, sensordata=None, chunk_size=None,
+        )
+        self._state = self._out[:, -1].copy()
+        self._t += 1
+        td = self._observe()
+        success = td.get("success").reshape(self._nb)
+        terminated = success.numpy() if self.terminate_on_success else np.zeros(self._nb, bool)
+        truncated = (self._t >= self.max_steps) & ~terminated
+        B1 = (*self.batch_size, 1)
+        reward = success.float() if self.sparse else -torch.from_numpy(self._dist).float()
+        terminated = torch.from_numpy(terminated).reshape(B1)
+        truncated = torch.from_numpy(truncated).reshape(B1)
+        td.update(
+            {"reward": reward.reshape(B1), "terminated": terminated, "truncated": truncated, "done": terminated | truncated}
+        )
+        return td
+
+    def _observe(self) -> TensorDictBase:
+        B = tuple(self.batch_size)
+        q = self.q
+        T = self.arm.fk(q)
+        eef = T[:, :3, 3]
+        self._dist = np.linalg.norm(eef - self._target, axis=-1)
+        success = self._dist < self.tolerance
+        obs = np.concatenate([q, eef, self._target], -1).astype(np.float32)
+        target_pose = np.broadcast_to(np.eye(4), (self._nb, 4, 4)).copy()
+        target_pose[:, :3, 3] = self._target
+        sig = torch.from_numpy(success).reshape(*B, 1)
+        return TensorDict(
+            {
+                "observation": torch.from_numpy(obs).reshape(*B, -1),
+                "eef_pose": torch.from_numpy(T.astype(np.float32)).reshape(*B, 1, 4, 4),
+                "object_poses": torch.from_numpy(target_pose.astype(np.float32)).reshape(*B, 1, 4, 4),
+                "subtask_signals": sig,
+                "success": sig.clone(),
+                # MuJoCo's FULLPHYSICS state (time, qpos, qvel, ...) followed by the target.
+                "state": torch.from_numpy(np.concatenate([self._state, self._target], -1)).reshape(*B, -1),
+            },
+            batch_size=B,
+        )
+
+    # -- helpers ---------------------------------------------------------------------
+    def reset_to(self, state: torch.Tensor | np.ndarray) -> TensorDictBase:
+        """Reset every arm to a stored ``state`` (``[num_envs, S]`` or ``[S]``), e.g. a demo's."""
+        state = np.asarray(state, dtype=np.float64).reshape(-1, self._nstate + 3)
+        state = np.broadcast_to(state, (self._nb, self._nstate + 3))
+        self._state, self._target = state[:, :-3].copy(), state[:, -3:].copy()
+        self._t[:] = 0
+        return self._observe()
+
+    def render_frame(self, index: int = 0) -> np.ndarray:
+        """An RGB ``[H, W, 3]`` uint8 image of arm ``index`` from the side camera."""
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.render_size, self.render_size)
+            atexit.register(self._renderer.close)  # free the EGL context before EGL itself goes
+        mujoco.mj_setState(self.model, self.data, self._state[index], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self.data.mocap_pos[0] = self._target[index]
+        mujoco.mj_forward(self.model, self.data)
+        self._renderer.update_scene(self.data, camera="side")
+        return self._renderer.render().copy()
+
+
+def make_zoo_env(
+    name: str,
+    *,
+    num_envs: int | None = None,
+    noise: float = 0.0,
+    max_delta: float = 0.15,
+    tolerance: float = 0.01,
+    max_steps: int = 50,
+    sparse: bool = False,
+    terminate_on_success: bool = True,
+    frame_skip: int = 20,
+    render_size: int = 240,
+    device: str = "cpu",
+) -> ZooReachEnv:
+    """Factory behind ``make_env("zoo:<name>")``; see :class:`ZooReachEnv` for the options."""
+    if name not in ARMS:
+        raise EnvOptionError(
+            f"unknown zoo task {name!r}: valid zoo tasks are {['zoo:' + k for k in ARMS]}"
+        )
+    return ZooReachEnv(
+        name, num_envs=num_envs, noise=noise, max_delta=max_delta, tolerance=tolerance, max_steps=max_steps,
+        sparse=sparse, terminate_on_success=terminate_on_success, frame_skip=frame_skip,
+        render_size=render_size, device=device,
+    )

@@ -1,0 +1,1 @@
+"""Cameras, detectors, calibration and arm drivers. Filled by the hardware issue."""

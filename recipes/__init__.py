@@ -1,0 +1,1 @@
+"""One script per paper. Nothing in robozoo imports from here."""
