@@ -108,7 +108,7 @@ class RobozooEnv(EnvBase):
         if num_discrete_actions is not None:
             from torchrl.data import OneHot
 
-            self.action_spec = OneHot(num_discrete_actions, shape=(*B, num_discrete_actions))
+            self.action_spec = OneHot(num_discrete_actions, shape=(*B, num_discrete_actions), dtype=torch.int64)
         else:
             self.action_spec = Bounded(
                 low=action_low, high=action_high, shape=(*B, action_dim), dtype=torch.float32

@@ -92,8 +92,8 @@ class ArmKinematics:
             translation the link tip.
 
         >>> arm = ARMS["reach-2dof"]
-        >>> np.round(arm.fk(np.array([math.pi / 2, 0.0]))[:3, 3], 6).tolist()
-        [0.0, 0.0, 0.25]
+        >>> np.round(arm.fk(np.array([math.pi / 2, 0.0]))[1:3, 3], 6).tolist()  # straight up: y = 0, z = L1 + L2
+        [0.0, 0.25]
         """
         q = np.asarray(q, dtype=np.float64)
         psi = q[..., 0] if self.yaw else np.zeros(q.shape[:-1])

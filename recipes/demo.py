@@ -68,8 +68,8 @@ def main(cfg: Config) -> dict:
     back, meta = read_demos(path)
     if ckpt is None:  # the demos are still in memory: the file must hold them bit for bit
         for i, (a, b) in enumerate(zip(demos, back)):
-            keys = sorted(a.keys(True, True))
-            if keys != sorted(b.keys(True, True)) or not all(torch.equal(a[k], b[k]) for k in keys):
+            keys = set(a.keys(True, True))
+            if keys != set(b.keys(True, True)) or not all(torch.equal(a[k], b[k]) for k in keys):
                 raise RuntimeError(f"demo {i} read back from {path} differs from the one written")
     demo_success = sum(bool(ep["next", "success"].any()) for ep in back) / len(back)
     env_steps = sum(ep.shape[0] for ep in back)

@@ -1,0 +1,23 @@
+"""What every recipe shares: typed configs and their CLI, seeding, and the run folder.
+
+- :mod:`robozoo.common.config`: :class:`RunConfig` (``--out --seed --smoke --resume
+  --logger``), :func:`parse_config` (the CLI generated from a frozen dataclass with
+  tyro), :func:`config_to_dict`, :func:`seed_everything`.
+- :mod:`robozoo.common.run`: :class:`RunOutputs` (config.json, metrics.csv, torchrl
+  logger, progress bar, atomic checkpoint.pt with resume, summary.json,
+  learning_curve.png).
+"""
+
+from .config import RunConfig, config_to_dict, parse_config, seed_everything, to_jsonable
+from .run import NAMESPACES, RunOutputs, atomic_write
+
+__all__ = [
+    "RunConfig",
+    "parse_config",
+    "config_to_dict",
+    "to_jsonable",
+    "seed_everything",
+    "RunOutputs",
+    "NAMESPACES",
+    "atomic_write",
+]

@@ -1,0 +1,25 @@
+"""Replay: dataset readers/writers and the buffers built on them.
+
+- :mod:`robozoo.replay.hdf5`: robomimic-style HDF5 with MimicGen's ``datagen_info``
+  (:func:`write_demos`, :func:`read_demos`, :class:`DatasetError`).
+- :mod:`robozoo.replay.offline`: episodes -> flat transitions -> a fixed torchrl
+  ``ReplayBuffer`` (:func:`episodes_to_transitions`, :func:`make_offline_buffer`,
+  :func:`load_demo_buffer`).
+- :mod:`robozoo.replay.minari`: :func:`read_minari` for minari datasets already on disk.
+"""
+
+from .hdf5 import DatasetError, read_demos, write_demos
+from .minari import minari_root, read_minari
+from .offline import TRANSITION_KEYS, episodes_to_transitions, load_demo_buffer, make_offline_buffer
+
+__all__ = [
+    "DatasetError",
+    "write_demos",
+    "read_demos",
+    "read_minari",
+    "minari_root",
+    "TRANSITION_KEYS",
+    "episodes_to_transitions",
+    "make_offline_buffer",
+    "load_demo_buffer",
+]

@@ -1,0 +1,151 @@
+"""zoo:reach-<N>dof: kinematics against MuJoCo, IK, the task definition, batching, errors."""
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from robozoo.collectors import Episode, evaluate, make_expert, random_policy
+from robozoo.envs import EnvOptionError, make_env
+from robozoo.envs.zoo_arm import ARMS
+
+NAMES = list(ARMS)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fk_matches_mujoco_site(name):
+    env = make_env(f"zoo:{name}")
+    arm, d = env.arm, mujoco.MjData(env.model)
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(arm.low, arm.high, size=(25, arm.dof)):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(env.model, d)
+        T = arm.fk(q)
+        np.testing.assert_allclose(T[:3, 3], d.site_xpos[0], atol=1e-12)
+        np.testing.assert_allclose(T[:3, :3], d.site_xmat[0].reshape(3, 3), atol=1e-12)
+
+
+def test_documented_link_lengths():
+    """The table in the module docstring: 2-DoF outstretched reach is 0.25 m, 4-DoF 0.35 m above the base."""
+    assert np.allclose(ARMS["reach-2dof"].fk(np.zeros(2))[:3, 3], [0, 0.25, 0])
+    assert np.allclose(ARMS["reach-4dof"].fk(np.zeros(4))[:3, 3], [0, 0.35, 0.07])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_ik_reaches_reachable_targets(name):
+    arm = ARMS[name]
+    rng = np.random.default_rng(1)
+    q0 = rng.uniform(arm.low, arm.high, size=(300, arm.dof))
+    target = arm.fk(rng.uniform(arm.low, arm.high, size=(300, arm.dof)))[:, :3, 3]
+    q = arm.ik(target, q0)
+    err = np.linalg.norm(arm.fk(q)[:, :3, 3] - target, axis=-1)
+    assert ((q >= arm.low - 1e-9) & (q <= arm.high + 1e-9)).all()
+    # 2/3-DoF: closed form, exact. 4-DoF: the wrist sweep misses a few near-boundary targets.
+    assert np.quantile(err, 0.97) < 1e-9 and (err < 1e-3).mean() > (0.97 if arm.dof == 4 else 0.999)
+
+
+@pytest.mark.parametrize("num_envs", [None, 5])
+def test_specs_and_keys(num_envs):
+    env = make_env("zoo:reach-3dof", num_envs=num_envs)
+    check_env_specs(env)
+    td = env.rollout(4)
+    B = () if num_envs is None else (num_envs,)
+    assert td["observation"].shape == (*B, 4, 3 + 6) and td["observation"].dtype == torch.float32
+    assert td["eef_pose"].shape == (*B, 4, 1, 4, 4) and td["object_poses"].shape == (*B, 4, 1, 4, 4)
+    assert td["next", "success"].dtype == torch.bool and td["next", "done"].shape == (*B, 4, 1)
+    # observation = [q, eef, target] and eef_pose/object_poses agree with it
+    obs = td["next", "observation"]
+    assert torch.allclose(obs[..., 3:6], td["next", "eef_pose"][..., 0, :3, 3], atol=1e-6)
+    assert torch.allclose(obs[..., 6:9], td["next", "object_poses"][..., 0, :3, 3], atol=1e-6)
+
+
+def test_success_reward_and_termination():
+    env = make_env("zoo:reach-2dof", num_envs=16, sparse=True)
+    env.set_seed(0)
+    td = env.rollout(50, make_expert(env), break_when_any_done=False)
+    nxt = td["next"]
+    dist = (nxt["observation"][..., 2:5] - nxt["observation"][..., 5:8]).norm(dim=-1, keepdim=True)
+    assert torch.equal(nxt["success"], dist < env.tolerance)
+    assert torch.equal(nxt["reward"], nxt["success"].float())  # sparse reward = 1[success]
+    assert torch.equal(nxt["terminated"], nxt["success"])  # terminate_on_success
+    assert torch.equal(nxt["done"], nxt["terminated"] | nxt["truncated"])
+
+
+def test_actuation_noise_is_bounded_fraction_of_step():
+    """Executed joint steps stay within (1 +- noise) of the commanded step."""
+    for noise in (0.0, 0.2):
+        env = make_env("zoo:reach-2dof", num_envs=256, noise=noise, max_delta=0.05)
+        env.set_seed(0)
+        td = env.reset()
+        q = env.arm.low + 0.5 * (env.arm.high - env.arm.low)  # mid-range: no clipping
+        td = env.reset_to(np.concatenate([[0.0], q, [0.0, 0.0], [0.1, 0.1, 0.1]]))
+        td["action"] = torch.ones(256, 2)
+        moved = env.step(td)["next", "observation"][:, :2].numpy() - q
+        ratio = moved / 0.05  # [arms, joints]
+        spread = (ratio.max(0) - ratio.min(0)) / ratio.mean(0)  # per joint, across arms
+        if noise == 0:
+            assert (spread < 1e-9).all()
+        else:  # servo tracking scales each joint's step by a constant; the noise spreads it by up to 40 %
+            assert ((0.3 < spread) & (spread < 0.41)).all(), spread
+
+
+def test_partial_reset_only_resets_done_arms():
+    env = make_env("zoo:reach-2dof", num_envs=4)
+    env.set_seed(0)
+    td = env.reset()
+    before = td["observation"].clone()
+    mask = torch.tensor([[True], [False], [True], [False]])
+    after = env.reset(td.set("_reset", mask))["observation"]
+    assert torch.equal(after[1], before[1]) and torch.equal(after[3], before[3])
+    assert not torch.equal(after[0], before[0])
+
+
+def test_seed_determinism():
+    runs = []
+    for _ in range(2):
+        env = make_env("zoo:reach-4dof", num_envs=3, noise=0.1)
+        env.set_seed(7)
+        runs.append(env.rollout(10, make_expert(env), break_when_any_done=False))
+    assert torch.equal(runs[0]["next", "observation"], runs[1]["next", "observation"])
+
+
+def test_expert_beats_random():
+    env = make_env("zoo:reach-2dof", num_envs=16)
+    env.set_seed(0)
+    expert = evaluate(env, make_expert(env), 32)
+    rand = evaluate(env, random_policy(env), 32)
+    assert expert["success_rate"] == 1.0 and rand["success_rate"] < 0.5
+
+
+def test_torchrl_batched_envs():
+    env = SerialEnv(2, lambda: make_env("zoo:reach-2dof"))
+    assert env.rollout(5).shape == (2, 5)
+    penv = ParallelEnv(2, lambda: make_env("zoo:reach-2dof", num_envs=3))
+    try:
+        assert penv.rollout(5).shape == (2, 3, 5)
+    finally:
+        penv.close()
+
+
+def test_collector():
+    from torchrl.collectors import Collector
+
+    collector = Collector(lambda: make_env("zoo:reach-2dof", num_envs=8), None, frames_per_batch=64, total_frames=128)
+    sizes = [batch.numel() for batch in collector]
+    collector.shutdown()
+    assert sum(sizes) == 128
+
+
+def test_bad_options_name_valid_choices():
+    with pytest.raises(EnvOptionError, match=r"valid zoo tasks are \['zoo:reach-2dof'"):
+        make_env("zoo:reach-7dof")
+    with pytest.raises(EnvOptionError, match=r"noise must be in \[0, 0.2\]"):
+        make_env("zoo:reach-2dof", noise=0.5)
+    with pytest.raises(EnvOptionError, match=r"unknown option\(s\) \['nois'\].*'noise'"):
+        make_env("zoo:reach-2dof", nois=0.1)
+    with pytest.raises(EnvOptionError, match=r"family one of \['dmc', 'robosuite', 'zoo'\]"):
+        make_env("gym:reach")
+    with pytest.raises(EnvOptionError, match="num_envs must be a positive int"):
+        make_env("zoo:reach-2dof", num_envs=0)
