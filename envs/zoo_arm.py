@@ -130,62 +130,60 @@ class ArmKinematics:
         """
         target = np.asarray(target, dtype=np.float64)
         q_init = np.asarray(q_init, dtype=np.float64)
-        if len(self.links) == 2:
-            return self._ik_analytic(target, q_init)
-        # Redundant arm (yaw + 3 pitch links): the wrist point for each absolute angle phi
-        # of the last link, then the analytic 2-link solution for the wrist.
-        head = ArmKinematics(self.yaw, self.base_height, self.links[:2], self.ranges[:-1])
-        L3, best, best_cost = self.links[-1], None, None
-        yaw = np.arctan2(-target[..., 0], target[..., 1])
-        for phi in np.linspace(-np.pi, np.pi, n_sweep, endpoint=False):
-            for psi in (yaw, yaw + np.pi):  # facing the target, or leaning back over the base
-                d = L3 * np.cos(phi)  # horizontal reach of the last link along the arm plane
-                offset = np.stack([-np.sin(psi) * d, np.cos(psi) * d, np.full_like(psi, L3 * np.sin(phi))], -1)
-                qh = head._ik_analytic(target - offset, q_init[..., :-1], psi=psi)
-                wrist = (phi - qh[..., 1:].sum(-1) + np.pi) % (2 * np.pi) - np.pi
-                q = np.concatenate([qh, wrist[..., None]], -1)
-                err = np.linalg.norm(self.fk(q)[..., :3, 3] - target, axis=-1)
-                outside = ((q < self.low - 1e-6) | (q > self.high + 1e-6)).any(-1)
-                cost = np.abs(q - q_init).sum(-1) + 1e3 * (outside | (err > 1e-6))
-                if best is None:
-                    best, best_cost = q, cost
-                else:
-                    better = cost < best_cost
-                    best = np.where(better[..., None], q, best)
-                    best_cost = np.minimum(cost, best_cost)
-        return np.clip(best, self.low, self.high)
+        return _closest_valid(self._ik_candidates(target, n_sweep), q_init, self, target)
 
-    def _ik_analytic(self, target: np.ndarray, q_init: np.ndarray, psi: np.ndarray | None = None) -> np.ndarray:
+    def _ik_candidates(self, target: np.ndarray, n_sweep: int, psi: np.ndarray | None = None) -> list[np.ndarray]:
+        """Every closed-form solution ``[..., N]`` (some may violate the ranges)."""
+        if len(self.links) == 3:
+            # Redundant arm (yaw + 3 pitch links): for each absolute angle phi of the last
+            # link, the wrist point it implies, solved as a 2-link arm (both elbows).
+            head = ArmKinematics(self.yaw, self.base_height, self.links[:2], self.ranges[:-1])
+            L3, out = self.links[-1], []
+            yaw = np.arctan2(-target[..., 0], target[..., 1])
+            for phi in np.linspace(-np.pi, np.pi, n_sweep, endpoint=False):
+                for psi in (yaw, yaw + np.pi):  # facing the target, or leaning back over the base
+                    d = L3 * np.cos(phi)  # horizontal reach of the last link along the arm plane
+                    offset = np.stack([-np.sin(psi) * d, np.cos(psi) * d, np.full_like(psi, L3 * np.sin(phi))], -1)
+                    for qh in head._ik_candidates(target - offset, n_sweep, psi=psi):
+                        wrist = (phi - qh[..., 1:].sum(-1) + np.pi) % (2 * np.pi) - np.pi
+                        out.append(np.concatenate([qh, wrist[..., None]], -1))
+            return out
         x, y, z = target[..., 0], target[..., 1], target[..., 2] - self.base_height
         if self.yaw and psi is not None:  # yaw given: r is the reach along the arm plane
             psi = (psi + np.pi) % (2 * np.pi) - np.pi
             planes = [(psi, -x * np.sin(psi) + y * np.cos(psi))]
         elif self.yaw:  # the planar sub-chain may face the target (r > 0) or lean back over the base
             psi = np.arctan2(-x, y)
-            r = np.hypot(x, y)
-            flipped = (psi - np.pi + np.pi) % (2 * np.pi) - np.pi
-            planes = [(psi, r), (flipped, -r)]
+            planes = [(psi, np.hypot(x, y)), ((psi + 2 * np.pi) % (2 * np.pi) - np.pi, -np.hypot(x, y))]
         else:
             planes = [(None, y)]
         L1, L2 = self.links
-        best, best_cost = None, None
+        out = []
         for yaw, r in planes:
-            c2 = np.clip((r**2 + z**2 - L1**2 - L2**2) / (2 * L1 * L2), -1.0, 1.0)
-            for sign in (1.0, -1.0):
+            c2 = np.clip((r**2 + z**2 - L1**2 - L2**2) / (2 * L1 * L2), -1.0, 1.0)  # law of cosines
+            for sign in (1.0, -1.0):  # elbow up / down
                 t2 = sign * np.arccos(c2)
                 t1 = np.arctan2(z, r) - np.arctan2(L2 * np.sin(t2), L1 + L2 * np.cos(t2))
                 t1 = (t1 + np.pi) % (2 * np.pi) - np.pi
                 t1 = np.where(t1 < self.ranges[-2][0] - 1e-9, t1 + 2 * np.pi, t1)
-                q = np.stack([t1, t2], -1) if yaw is None else np.stack([yaw, t1, t2], -1)
-                outside = ((q < self.low - 1e-6) | (q > self.high + 1e-6)).any(-1)
-                cost = np.abs(q - q_init).sum(-1) + 1e3 * outside
-                if best is None:
-                    best, best_cost = q, cost
-                else:
-                    better = cost < best_cost
-                    best = np.where(better[..., None], q, best)
-                    best_cost = np.minimum(cost, best_cost)
-        return np.clip(best, self.low, self.high)
+                out.append(np.stack([t1, t2], -1) if yaw is None else np.stack([yaw, t1, t2], -1))
+        return out
+
+
+def _closest_valid(candidates: list[np.ndarray], q_init: np.ndarray, arm: ArmKinematics, target: np.ndarray) -> np.ndarray:
+    """Of the candidates, the one inside the joint ranges that reaches ``target``, closest to ``q_init``."""
+    best, best_cost = None, None
+    for q in candidates:
+        err = np.linalg.norm(arm.fk(q)[..., :3, 3] - target, axis=-1)
+        outside = ((q < arm.low - 1e-6) | (q > arm.high + 1e-6)).any(-1)
+        cost = np.abs(q - q_init).sum(-1) + 1e3 * outside + 1e3 * err
+        if best is None:
+            best, best_cost = q, cost
+        else:
+            better = cost < best_cost
+            best = np.where(better[..., None], q, best)
+            best_cost = np.minimum(cost, best_cost)
+    return np.clip(best, arm.low, arm.high)
 
 
 _D = math.radians
@@ -251,6 +249,22 @@ def arm_mjcf(arm: ArmKinematics, *, kp: float = 50.0, timestep: float = 0.002) -
   </actuator>
 </mujoco>
 """
+
+
+def _close_renderer(renderer: mujoco.Renderer) -> None:
+    """Free a renderer's GL context at exit, tolerating an EGL display already terminated.
+
+    dm_control registers its own ``eglTerminate`` at import; when it is imported after a
+    zoo renderer exists, it runs first, and freeing the context then raises. The context
+    dies with the process either way, so drop it instead of printing a traceback.
+    """
+    try:
+        renderer.close()
+    except Exception:  # OpenGL's EGLError (EGL_NOT_INITIALIZED) during interpreter exit
+        gl = getattr(renderer, "_gl_context", None)
+        if gl is not None:
+            gl._context = None
+        renderer._gl_context = renderer._mjr_context = None
 
 
 class ZooReachEnv(RobozooEnv):
@@ -346,15 +360,13 @@ class ZooReachEnv(RobozooEnv):
         st[:, 1 : 1 + n] = q0  # time 0, qpos q0, qvel 0
         self._state[idx] = st
         self._t[idx] = 0
-        td = self._observe()
-        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool)
-        td.update({"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()})
-        return td
+        zeros = np.zeros(self._nb, dtype=bool)
+        return self._observe({"done": zeros, "terminated": zeros, "truncated": zeros})
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         a = tensordict.get("action").reshape(self._nb, -1).numpy().astype(np.float64)
         step = np.clip(a, -1.0, 1.0) * self.max_delta
-        if self.noise > 0:
+        if self.noise > 0:  # uniform actuation noise, a fraction of the commanded step
             step = step * (1.0 + self._rng.uniform(-self.noise, self.noise, size=step.shape))
         self._ctrl[:] = np.clip(self.q + step, self._low, self._high)[:, None, :]
         # One C call steps every arm frame_skip times (no Python loop over arms or substeps).
@@ -364,41 +376,39 @@ class ZooReachEnv(RobozooEnv):
         )
         self._state = self._out[:, -1].copy()
         self._t += 1
-        td = self._observe()
-        success = td.get("success").reshape(self._nb)
-        terminated = success.numpy() if self.terminate_on_success else np.zeros(self._nb, bool)
-        truncated = (self._t >= self.max_steps) & ~terminated
-        B1 = (*self.batch_size, 1)
-        reward = success.float() if self.sparse else -torch.from_numpy(self._dist).float()
-        terminated = torch.from_numpy(terminated).reshape(B1)
-        truncated = torch.from_numpy(truncated).reshape(B1)
-        td.update(
-            {"reward": reward.reshape(B1), "terminated": terminated, "truncated": truncated, "done": terminated | truncated}
-        )
-        return td
+        return self._observe(None)
 
-    def _observe(self) -> TensorDictBase:
-        B = tuple(self.batch_size)
+    def _observe(self, flags: dict[str, np.ndarray] | None) -> TensorDictBase:
+        """The output TensorDict; ``flags`` gives done flags (reset), ``None`` computes them (step)."""
+        B, nb = tuple(self.batch_size), self._nb
         q = self.q
         T = self.arm.fk(q)
         eef = T[:, :3, 3]
-        self._dist = np.linalg.norm(eef - self._target, axis=-1)
-        success = self._dist < self.tolerance
-        obs = np.concatenate([q, eef, self._target], -1).astype(np.float32)
-        target_pose = np.broadcast_to(np.eye(4), (self._nb, 4, 4)).copy()
+        dist = np.linalg.norm(eef - self._target, axis=-1)
+        success = dist < self.tolerance
+        target_pose = np.broadcast_to(np.eye(4), (nb, 4, 4)).copy()
         target_pose[:, :3, 3] = self._target
-        sig = torch.from_numpy(success).reshape(*B, 1)
-        return TensorDict(
-            {
-                "observation": torch.from_numpy(obs).reshape(*B, -1),
-                "eef_pose": torch.from_numpy(T.astype(np.float32)).reshape(*B, 1, 4, 4),
-                "object_poses": torch.from_numpy(target_pose.astype(np.float32)).reshape(*B, 1, 4, 4),
-                "subtask_signals": sig,
-                "success": sig.clone(),
-                # MuJoCo's FULLPHYSICS state (time, qpos, qvel, ...) followed by the target.
-                "state": torch.from_numpy(np.concatenate([self._state, self._target], -1)).reshape(*B, -1),
-            },
-            batch_size=B,
+        out = {
+            "observation": np.concatenate([q, eef, self._target], -1).astype(np.float32),
+            "eef_pose": T.astype(np.float32)[:, None],
+            "object_poses": target_pose.astype(np.float32)[:, None],
+            "subtask_signals": success[:, None],
+            "success": success[:, None].copy(),
+            # MuJoCo's FULLPHYSICS state (time, qpos, qvel, ...) followed by the target.
+            "state": np.concatenate([self._state, self._target], -1),
+        }
+        if flags is None:
+            terminated = success if self.terminate_on_success else np.zeros(nb, bool)
+            truncated = (self._t >= self.max_steps) & ~terminated
+            reward = success.astype(np.float32) if self.sparse else -dist.astype(np.float32)
+            flags = {"reward": reward, "terminated": terminated, "truncated": truncated, "done": terminated | truncated}
+        for k, v in flags.items():
+            out[k] = v.reshape(nb, 1).copy()
+        # Arrays are fresh each call, so from_numpy shares no buffer between steps. The
+        # unsafe constructor skips per-key validation (shapes are ours), and the env's own
+        # device avoids a copy when TorchRL sets this under "next".
+        return TensorDict._new_unsafe(
+            {k: torch.from_numpy(v).reshape(*B, *v.shape[1:]) for k, v in out.items()}, batch_size=B, device=self.device
         )
 
     # -- helpers ---------------------------------------------------------------------
@@ -408,13 +418,14 @@ class ZooReachEnv(RobozooEnv):
         state = np.broadcast_to(state, (self._nb, self._nstate + 3))
         self._state, self._target = state[:, :-3].copy(), state[:, -3:].copy()
         self._t[:] = 0
-        return self._observe()
+        zeros = np.zeros(self._nb, dtype=bool)
+        return self._observe({"done": zeros, "terminated": zeros, "truncated": zeros})
 
     def render_frame(self, index: int = 0) -> np.ndarray:
         """An RGB ``[H, W, 3]`` uint8 image of arm ``index`` from the side camera."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.render_size, self.render_size)
-            atexit.register(self._renderer.close)  # free the EGL context before EGL itself goes
+            atexit.register(_close_renderer, self._renderer)
         mujoco.mj_setState(self.model, self.data, self._state[index], mujoco.mjtState.mjSTATE_FULLPHYSICS)
         self.data.mocap_pos[0] = self._target[index]
         mujoco.mj_forward(self.model, self.data)

@@ -42,8 +42,9 @@ def test_ik_reaches_reachable_targets(name):
     q = arm.ik(target, q0)
     err = np.linalg.norm(arm.fk(q)[:, :3, 3] - target, axis=-1)
     assert ((q >= arm.low - 1e-9) & (q <= arm.high + 1e-9)).all()
-    # 2/3-DoF: closed form, exact. 4-DoF: the wrist sweep misses a few near-boundary targets.
-    assert np.quantile(err, 0.97) < 1e-9 and (err < 1e-3).mean() > (0.97 if arm.dof == 4 else 0.999)
+    # 2/3-DoF: closed form, exact. 4-DoF: the 4-degree sweep of the last link's angle leaves
+    # sub-millimetre errors on the few targets whose valid window is narrower than a step.
+    assert np.quantile(err, 0.95) < 1e-9 and err.max() < (1e-3 if arm.dof == 4 else 1e-9)
 
 
 @pytest.mark.parametrize("num_envs", [None, 5])
