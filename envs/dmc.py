@@ -46,6 +46,7 @@ class _DomainInfo:
     arm_geoms: tuple[str, ...] = ()  # geom giving each arm's end-effector pose
     object_geoms: tuple[str, ...] = ()  # geom giving each object's pose
     has_success: bool = False  # success == (suite reward > 0), reward being binary
+    model_geoms: tuple[str, ...] = ()  # geoms the task re-places in the *model* at reset (part of the state)
 
 
 #: Domains with robot-state keys; the others get the generic entry of :func:`_info`.
@@ -55,6 +56,7 @@ DOMAINS: dict[str, _DomainInfo] = {
         arm_geoms=("finger",),
         object_geoms=("target",),
         has_success=True,
+        model_geoms=("target",),  # reacher moves model.geom_pos["target"] at each reset
     ),
 }
 
@@ -122,7 +124,10 @@ class DMCEnv(RobozooEnv):
             self._slices.append((key, slice(start, start + size)))
             start += size
         self._obs_dim, self._t = start, 0
-        act, self._state_dim = self._env.action_spec(), int(self._physics.get_state().shape[0])
+        # state = physics state (qpos, qvel, act) + the model positions the task randomises
+        self._model_geom_ids = np.array([self._physics.model.name2id(g, "geom") for g in info.model_geoms], dtype=np.int64)
+        self._physics_dim = int(self._physics.get_state().shape[0])
+        act, self._state_dim = self._env.action_spec(), self._physics_dim + 3 * len(self._model_geom_ids)
         self._build_specs(
             obs_dim=self._obs_dim,
             action_low=torch.from_numpy(np.broadcast_to(act.minimum, act.shape).astype(np.float32)),
@@ -196,8 +201,11 @@ class DMCEnv(RobozooEnv):
         out = {
             "observation": torch.from_numpy(obs),
             "success": flag,
-            # = physics.get_state(), read from the raw MjData (dm_control's accessors are slower)
-            "state": torch.from_numpy(np.concatenate((d.qpos, d.qvel, d.act))),
+            # = physics.get_state() (read from the raw MjData: dm_control's accessors are
+            # slower) + the model positions the task randomised (reacher's target)
+            "state": torch.from_numpy(
+                np.concatenate((d.qpos, d.qvel, d.act, self._physics.model.ptr.geom_pos[self._model_geom_ids].ravel()))
+            ),
         }
         if len(self._geom_ids):
             poses = np.zeros((len(self._geom_ids), 4, 4), dtype=np.float32)
@@ -223,8 +231,8 @@ class DMCEnv(RobozooEnv):
     def reset_to(self, state: torch.Tensor | np.ndarray) -> TensorDictBase:
         """Set the physics to a stored ``state`` ``[S]`` (e.g. a demo's) and observe it.
 
-        Only the physics state (qpos, qvel, act) is restored: task randomisation kept in
-        the model, such as reacher's target position, stays as the last reset left it.
+        The physics state (qpos, qvel, act) and the model positions the task randomises
+        (reacher's target) are restored.
 
         Returns:
             the observation entries (no done flags) of the restored state.
@@ -233,10 +241,13 @@ class DMCEnv(RobozooEnv):
         if state.shape[0] != self._state_dim:
             raise ValueError(
                 f"{self.spec} has a state of {self._state_dim} floats "
-                f"(qpos, qvel, act), got {state.shape[0]}: pass a 'state' entry recorded on this task"
+                f"(qpos, qvel, act, randomised model positions), got {state.shape[0]}: "
+                "pass a 'state' entry recorded on this task"
             )
         with self._physics.reset_context():
-            self._physics.set_state(state)
+            if len(self._model_geom_ids):
+                self._physics.model.ptr.geom_pos[self._model_geom_ids] = state[self._physics_dim :].reshape(-1, 3)
+            self._physics.set_state(state[: self._physics_dim])
         # A new episode for the suite's counters too; else, after a time limit, its next
         # step would reset the physics itself.
         self._env._reset_next_step, self._env._step_count, self._t = False, 0, 0

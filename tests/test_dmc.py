@@ -179,3 +179,15 @@ def test_reset_to_state():
     assert torch.allclose(step["next", "state"], td["next", "state"][3]), "stepping on from a restored state"
     with pytest.raises(ValueError, match="18 floats"):
         env.reset_to(torch.zeros(5))
+
+
+def test_reset_to_restores_reacher_target():
+    """reacher keeps its target in the model, so the state carries it and reset_to restores it."""
+    env = make_env("dmc:reacher-easy", max_steps=20)
+    env.set_seed(0)
+    demo = env.rollout(20, ReacherExpert())
+    env.set_seed(123)
+    env.reset()  # another target
+    restored = env.reset_to(demo["state"][5])
+    assert torch.equal(restored["object_poses"], demo["object_poses"][5])
+    assert torch.allclose(restored["observation"], demo["observation"][5])
