@@ -23,7 +23,8 @@ pointing down.
 >>> import torch
 >>> from tensordict import TensorDict
 >>> eye = torch.eye(4)
->>> eef = eye.clone(); eef[:3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0])); eef[:3, 3] = torch.tensor([0.0, 0.0, 1.0])
+>>> eef = eye.clone()  # gripper pointing down, 1 m high
+>>> eef[:3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0])); eef[:3, 3] = torch.tensor([0.0, 0.0, 1.0])
 >>> cube = eye.clone(); cube[:3, 3] = torch.tensor([0.0, 0.0, 0.82])
 >>> td = TensorDict(eef_pose=eef[None, None], object_poses=cube[None, None],
 ...                 gripper=torch.tensor([[[0.04, -0.04]]]), subtask_signals=torch.tensor([[False]]),
