@@ -470,6 +470,7 @@ def make_robosuite_env(
     robots: str | Sequence[str] | None = None,
     controller: str = "OSC_POSE",
     reward_shaping: bool = False,
+    sparse: bool | None = None,
     horizon: int = 200,
     control_freq: int = 20,
     camera_obs: bool = False,
@@ -494,6 +495,8 @@ def make_robosuite_env(
             base frame, scaled to 5 cm and 0.5 rad per step, then 1 gripper entry, -1 open,
             +1 close).
         reward_shaping: robosuite's dense reward; sparse (success only) by default.
+        sparse: the option name every robozoo family shares; when given it sets
+            ``reward_shaping = not sparse``.
         horizon: episode length in env steps (``truncated`` at the last).
         control_freq: policy steps per simulated second.
         camera_obs: add ``pixels`` uint8 ``[3 * len(camera_names), camera_size, camera_size]``.
@@ -516,6 +519,8 @@ def make_robosuite_env(
         EnvOptionError: for an unknown env, robot or controller (listing the valid ones), a
             robot count the task does not take, or another option robosuite rejects.
     """
+    if sparse is not None:
+        reward_shaping = not sparse
     import robosuite
     from robosuite.environments.base import REGISTERED_ENVS
     from robosuite.environments.manipulation.two_arm_env import TwoArmEnv

@@ -380,7 +380,7 @@ class ZooReachEnv(RobozooEnv):
 
     def _observe(self, flags: dict[str, np.ndarray] | None) -> TensorDictBase:
         """The output TensorDict; ``flags`` gives done flags (reset), ``None`` computes them (step)."""
-        B, nb = tuple(self.batch_size), self._nb
+        B, nb = torch.Size(self.batch_size), self._nb
         q = self.q
         T = self.arm.fk(q)
         eef = T[:, :3, 3]
