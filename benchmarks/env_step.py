@@ -4,7 +4,8 @@ Prints one JSON object keyed by env spec. For each: ``robozoo_steps_per_s`` (a
 ``step_and_maybe_reset`` loop, as TorchRL's Collector runs it), ``raw_steps_per_s``
 (dm_control ``suite`` ``env.step``, robosuite ``env.step``, or raw ``mujoco.mj_step`` with
 the same frame skip for the zoo arms) and ``overhead`` = raw rate / robozoo rate. Rates
-count single-env steps: a batched step of B arms counts B. Each rate is the best of
+count single-env steps: a batched step of B arms counts B. dm_control specs also report
+TorchRL's own ``DMControlEnv`` stepped the same way. Each rate is the best of
 ``--repeats`` interleaved trials, so background load hits both sides alike.
 
     python benchmarks/env_step.py [--seconds 1.0] [--repeats 5] [--only zoo:reach-2dof]
@@ -87,7 +88,7 @@ def raw_robosuite_stepper(name: str):
     env = robosuite.make(
         name, robots="Panda", controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
         has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False, reward_shaping=False,
-        control_freq=20, horizon=200,
+        control_freq=20, horizon=200, hard_reset=False,  # as robozoo's wrapper builds it
     )
     env.reset()
     a = np.random.default_rng(0).uniform(-1, 1, env.action_dim)
@@ -98,6 +99,13 @@ def raw_robosuite_stepper(name: str):
             env.reset()
 
     return step
+
+
+def torchrl_dmc_stepper(name: str):
+    """TorchRL's own DMControlEnv, stepped the same way (for comparison with robozoo's wrapper)."""
+    from torchrl.envs import DMControlEnv
+
+    return robozoo_stepper(DMControlEnv(*name.split("-", 1)))
 
 
 def cases():
@@ -125,10 +133,13 @@ def main(argv=None) -> dict:
             continue
         env = make()
         ours, raw = robozoo_stepper(env), make_raw(env)
-        r_ours, r_raw = [], []
+        theirs = torchrl_dmc_stepper(spec[4:]) if spec.startswith("dmc:") else None
+        r_ours, r_raw, r_theirs = [], [], []
         for _ in range(args.repeats):
             r_ours.append(_rate(ours, per_call, args.seconds))
             r_raw.append(_rate(raw, 1, args.seconds))
+            if theirs is not None:
+                r_theirs.append(_rate(theirs, 1, args.seconds))
         best_ours, best_raw = max(r_ours), max(r_raw)
         results[spec] = {
             "robozoo_steps_per_s": round(best_ours, 1),
@@ -138,6 +149,9 @@ def main(argv=None) -> dict:
             "raw_us_per_env_step": round(1e6 / best_raw, 2),
             "batch": per_call,
         }
+        if r_theirs:
+            results[spec]["torchrl_DMControlEnv_steps_per_s"] = round(max(r_theirs), 1)
+            results[spec]["torchrl_DMControlEnv_overhead"] = round(best_raw / max(r_theirs), 3)
         env.close()
     results["_meta"] = {"torch_threads": 1, "repeats": args.repeats, "seconds": args.seconds, "cpus": os.cpu_count()}
     print(json.dumps(results, indent=1))
