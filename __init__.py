@@ -12,4 +12,9 @@ The repository root is the package. Its folders, each with one job:
 - ``robozoo.common``: typed configs, seeding and run outputs shared by every recipe.
 """
 
+import os
+
+# Offscreen rendering without a display (EGL); dm_control and robosuite read this at import.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 __version__ = "0.1.0"
