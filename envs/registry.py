@@ -15,9 +15,10 @@ from .base import EnvOptionError
 
 __all__ = ["make_env", "FAMILIES", "parse_spec"]
 
-#: family prefix -> "module:factory". Each factory is ``factory(name, **options)``.
+#: family prefix -> "module:factory". Each factory is ``factory(name, **options)`` (a
+#: function, or an env class whose ``__init__`` takes the name and keyword-only options).
 FAMILIES: dict[str, str] = {
-    "zoo": "robozoo.envs.zoo_arm:make_zoo_env",
+    "zoo": "robozoo.envs.zoo_arm:ZooReachEnv",
     "dmc": "robozoo.envs.dmc:make_dmc_env",
     "robosuite": "robozoo.envs.robosuite_env:make_robosuite_env",
 }
@@ -67,7 +68,8 @@ def make_env(spec: str, **options: Any):
     """
     family, name = parse_spec(spec)
     factory = _factory(family)
-    params = inspect.signature(factory).parameters
+    # An env class: read __init__ (TorchRL's metaclass __call__ hides the signature).
+    params = inspect.signature(factory.__init__ if isinstance(factory, type) else factory).parameters
     valid = [p for p in params if p != "name" and params[p].kind is inspect.Parameter.KEYWORD_ONLY]
     native_batch = "num_envs" in valid
     unknown = sorted(set(options) - set(valid) - {"num_envs"})

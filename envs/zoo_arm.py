@@ -50,7 +50,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from .base import EnvOptionError, RobozooEnv
 
-__all__ = ["ArmKinematics", "ARMS", "ZooReachEnv", "make_zoo_env"]
+__all__ = ["ArmKinematics", "ARMS", "ZooReachEnv"]
 
 
 @dataclass(frozen=True)
@@ -303,6 +303,8 @@ class ZooReachEnv(RobozooEnv):
         render_size: int = 240,
         device: str = "cpu",
     ):
+        if name not in ARMS:
+            raise EnvOptionError(f"unknown zoo task {name!r}: valid zoo tasks are {['zoo:' + k for k in ARMS]}")
         if not 0.0 <= noise <= 0.2:
             raise EnvOptionError(f"noise must be in [0, 0.2] (0-20 % of the commanded step), got {noise}")
         if num_envs is not None and (not isinstance(num_envs, int) or num_envs < 1):
@@ -431,29 +433,3 @@ class ZooReachEnv(RobozooEnv):
         mujoco.mj_forward(self.model, self.data)
         self._renderer.update_scene(self.data, camera="side")
         return self._renderer.render().copy()
-
-
-def make_zoo_env(
-    name: str,
-    *,
-    num_envs: int | None = None,
-    noise: float = 0.0,
-    max_delta: float = 0.15,
-    tolerance: float = 0.01,
-    max_steps: int = 50,
-    sparse: bool = False,
-    terminate_on_success: bool = True,
-    frame_skip: int = 20,
-    render_size: int = 240,
-    device: str = "cpu",
-) -> ZooReachEnv:
-    """Factory behind ``make_env("zoo:<name>")``; see :class:`ZooReachEnv` for the options."""
-    if name not in ARMS:
-        raise EnvOptionError(
-            f"unknown zoo task {name!r}: valid zoo tasks are {['zoo:' + k for k in ARMS]}"
-        )
-    return ZooReachEnv(
-        name, num_envs=num_envs, noise=noise, max_delta=max_delta, tolerance=tolerance, max_steps=max_steps,
-        sparse=sparse, terminate_on_success=terminate_on_success, frame_skip=frame_skip,
-        render_size=render_size, device=device,
-    )
