@@ -11,6 +11,7 @@
 from .hdf5 import DatasetError, read_demos, write_demos
 from .minari import minari_root, read_minari
 from .offline import TRANSITION_KEYS, episodes_to_transitions, load_demo_buffer, make_offline_buffer
+from .mixing import SymmetricSampler, make_online_buffer, seed_online_buffer, symmetric_split  # noqa: F401
 
 __all__ = [
     "DatasetError",

@@ -1,0 +1,176 @@
+"""The one off-policy training loop every agent shares (RLPD, SAC, SACfD, DDPG, ADQN).
+
+Per env step: act (random during warm-up, then the exploration policy), write the
+transition to the online buffer, then ``updater.step(sampler)`` (``G`` critic steps and
+the actor/temperature step; see :mod:`robozoo.agents.update`). Every ``eval_every`` env
+steps the deterministic policy is evaluated; every ``checkpoint_every`` env steps the
+whole training state (networks, optimisers, online buffer, counters, RNG) is written
+atomically, and ``resume`` picks it up where it stopped.
+
+A batched env (``batch_size=[K]``) writes ``K`` transitions per step and runs ``K``
+updater steps, so the update-to-data ratio stays ``G`` per transition.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import ReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..collectors import evaluate
+from ..common.run import RunOutputs
+from ..replay.offline import TRANSITION_KEYS
+from .update import Updater
+
+__all__ = ["Trainer"]
+
+
+class Trainer:
+    """Owns the loop, the counters and the checkpoint of one training run.
+
+    Args:
+        env: the training env (unbatched or one batch dim).
+        policy: the exploration policy (a TensorDictModule writing ``action``; sampled
+            under ``ExplorationType.RANDOM``).
+        updater: an :class:`~robozoo.agents.update.Updater` around the agent's loss.
+        sampler: returns one training minibatch per call (e.g. a
+            :class:`~robozoo.replay.mixing.SymmetricSampler`).
+        online: the online ReplayBuffer the env's transitions go to.
+        run: the run's :class:`~robozoo.common.run.RunOutputs`.
+
+    Keyword Args:
+        total_env_steps: training budget in env steps (transitions).
+        warmup_steps: uniformly random actions before the first update (RLPD/SAC's
+            ``start_training``); they go to the online buffer.
+        eval_env: the env for evaluation; a separate instance, so evaluating never cuts a
+            training episode short.
+        eval_policy: the deterministic policy to evaluate (default: ``policy``).
+        eval_every, eval_episodes: evaluation period (env steps) and size.
+        log_every: period (env steps) of ``train/`` and ``loss/`` metrics.
+        checkpoint_every: period (env steps) of ``checkpoint.pt``.
+    """
+
+    def __init__(
+        self,
+        env: EnvBase,
+        policy: Callable[[TensorDictBase], TensorDictBase],
+        updater: Updater,
+        sampler: Callable[[], TensorDictBase],
+        online: ReplayBuffer,
+        run: RunOutputs,
+        *,
+        total_env_steps: int,
+        warmup_steps: int = 0,
+        eval_env: EnvBase,
+        eval_policy: Callable[[TensorDictBase], TensorDictBase] | None = None,
+        eval_every: int = 5000,
+        eval_episodes: int = 10,
+        log_every: int = 1000,
+        checkpoint_every: int = 10_000,
+    ) -> None:
+        if len(env.batch_size) > 1:
+            raise ValueError(f"Trainer expects an env with at most one batch dim, got batch_size={env.batch_size}")
+        self.env, self.policy, self.updater, self.sampler, self.online, self.run = env, policy, updater, sampler, online, run
+        self.total_env_steps, self.warmup_steps = total_env_steps, warmup_steps
+        if eval_env is env:
+            raise ValueError("Trainer: eval_env must be another env instance than env (evaluation resets it)")
+        self.eval_env, self.eval_policy = eval_env, eval_policy or policy
+        self.eval_every, self.eval_episodes = eval_every, eval_episodes
+        self.log_every, self.checkpoint_every = log_every, checkpoint_every
+        self.env_steps, self.episodes = 0, 0
+        self.history: list[dict] = []  # evaluation results, in order
+        self._keys = list(TRANSITION_KEYS)
+
+    # -- checkpoint -----------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to continue: networks, optimisers, online buffer, counters, RNG."""
+        return {
+            "loss_module": self.updater.loss_module.state_dict(),
+            "updater": self.updater.state_dict(),
+            "online": self.online[:] if len(self.online) else None,
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "history": self.history,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`'s output (the online buffer is refilled in order)."""
+        self.updater.loss_module.load_state_dict(state["loss_module"])
+        self.updater.load_state_dict(state["updater"])
+        if state["online"] is not None:
+            self.online.empty()
+            self.online.extend(state["online"])
+        self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
+        torch.set_rng_state(state["torch_rng"])
+
+    def _checkpoint(self) -> None:
+        self.run.save_checkpoint(self.state_dict(), self.env_steps)
+
+    # -- loop -----------------------------------------------------------------------
+    def evaluate(self) -> dict:
+        """Evaluate the deterministic policy; logs ``eval/success_rate`` and ``eval/return_mean``."""
+        res = evaluate(self.eval_env, self.eval_policy, self.eval_episodes)
+        res["env_steps"], res["train_env_steps"] = self.env_steps, self.env_steps
+        metrics = {"eval/return_mean": res["return_mean"]}
+        if res["success_rate"] is not None:
+            metrics["eval/success_rate"] = res["success_rate"]
+        self.run.log(metrics, self.env_steps)
+        self.history.append({k: res[k] for k in ("env_steps", "success_rate", "return_mean")})
+        self.last_eval = res
+        return res
+
+    def train(self) -> dict:
+        """Run until ``total_env_steps``; returns the final evaluation."""
+        env, B = self.env, (1 if len(self.env.batch_size) == 0 else self.env.batch_size[0])
+        if self.env_steps == 0:
+            self.evaluate()  # the untrained policy, so every curve starts at step 0
+        td = env.reset()
+        ep_ret, t0, steps0 = torch.zeros(B), time.perf_counter(), self.env_steps
+        metrics: dict = {}
+        next_log = (self.env_steps // self.log_every + 1) * self.log_every
+        next_eval = (self.env_steps // self.eval_every + 1) * self.eval_every
+        next_ckpt = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
+        while self.env_steps < self.total_env_steps:
+            if self.env_steps < self.warmup_steps:
+                td.set("action", env.action_spec.rand())
+            else:
+                with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+                    td = self.policy(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            self.online.extend(td.select(*self._keys).reshape(-1))
+            self.env_steps += B
+            self.run.advance(B)
+            nxt = td.get("next")
+            ep_ret += nxt.get("reward").reshape(B)
+            done = nxt.get("done").reshape(B)
+            if done.any():
+                self.episodes += int(done.sum())
+                metrics["train/episode_return"] = float(ep_ret[done].mean())
+                ep_ret[done] = 0.0
+            if self.env_steps >= self.warmup_steps:
+                for _ in range(B):
+                    out = self.updater.step(self.sampler)
+            td = td_next
+            if self.env_steps >= next_log:
+                next_log += self.log_every
+                if self.env_steps >= self.warmup_steps:
+                    metrics.update({k: float(v) for k, v in out.items()})
+                metrics["train/sps"] = (self.env_steps - steps0) / (time.perf_counter() - t0)
+                self.run.log(metrics, self.env_steps)
+                metrics = {}
+            if self.env_steps >= next_eval:
+                next_eval += self.eval_every
+                self.evaluate()
+            if self.env_steps >= next_ckpt:
+                next_ckpt += self.checkpoint_every
+                self._checkpoint()
+        if not self.history or self.history[-1]["env_steps"] != self.env_steps or not hasattr(self, "last_eval"):
+            self.evaluate()
+        self._checkpoint()
+        return self.last_eval

@@ -1,0 +1,221 @@
+"""The shared update step: UTD loop, soft target updates and optimisers for actor-critic losses.
+
+One :class:`Updater` serves every off-policy agent whose LossModule splits into parts:
+
+============================  ===============================================================
+``critic_loss(td)``           TensorDict with ``loss_critic`` (required)
+``critic_parameters()``       the parameters the critic optimiser steps (required)
+``target_pairs()``            ``[(target_module, online_module), ...]`` soft-updated after
+                              every critic step (may be empty)
+``actor_loss(td)``            TensorDict with ``loss_actor`` (optional: DQN/ADQN have none)
+``actor_parameters()``        (optional)
+``alpha_loss(td)``            TensorDict with ``loss_alpha`` (optional: SAC/RLPD only)
+``alpha_parameters()``        (optional)
+============================  ===============================================================
+
+Per env step (:meth:`Updater.step`): ``G`` critic steps on ``G`` distinct minibatches,
+each followed by a Polyak update ``θ' ← (1 − τ) θ' + τ θ`` (one ``torch._foreach_lerp_``
+over all target tensors); then one actor step and one temperature step on the last
+minibatch (Ball et al. 2023, Alg. 1). Every other scalar a loss returns is reported too.
+
+CPU speed notes (measured by ``benchmarks/rlpd_update.py``): Adam runs ``fused=True`` by
+default; :func:`tune_malloc` stops glibc from returning freed activation buffers to the
+OS, which otherwise page-faults every multi-MB activation on every step.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+from typing import Callable, Literal
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor, nn
+
+__all__ = ["Updater", "soft_update_", "tune_malloc"]
+
+AdamImpl = Literal["fused", "foreach", "single"]
+
+
+def soft_update_(targets: list[Tensor], sources: list[Tensor], tau: float) -> None:
+    """Polyak averaging in place: ``t ← t + τ (s − t)`` for every pair (one fused foreach call)."""
+    torch._foreach_lerp_(targets, sources, tau)
+
+
+def tune_malloc(mmap_threshold: int = 1 << 30, trim_threshold: int = (1 << 31) - 1) -> bool:
+    """Keep freed memory in the process (glibc ``mallopt``), so big tensors are not page-faulted again.
+
+    PyTorch's CPU allocator calls ``malloc``/``free`` for every tensor. glibc serves blocks
+    above its mmap threshold with fresh ``mmap`` pages and trims the heap on free, so each
+    multi-MB activation of the critic ensemble (``[E, B, 256]`` floats = 2.6 MB) is zero-filled
+    by page faults on every step — about 2x the cost of the elementwise op that writes it.
+    Raising both thresholds is what ``MALLOC_MMAP_THRESHOLD_``/``MALLOC_TRIM_THRESHOLD_`` (or
+    jemalloc/tcmalloc, which PyTorch's CPU tuning guide recommends) would do. It affects the
+    whole process; call it once at start-up.
+
+    Returns:
+        ``True`` if applied; ``False`` where libc has no ``mallopt`` (not glibc).
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    return bool(mallopt(M_MMAP_THRESHOLD, int(mmap_threshold))) and bool(mallopt(M_TRIM_THRESHOLD, int(trim_threshold)))
+
+
+def _adam(params: list[nn.Parameter], lr: float, impl: AdamImpl) -> torch.optim.Adam:
+    options = {"fused": {"fused": True}, "foreach": {"foreach": True}, "single": {"foreach": False}}
+    if impl not in options:
+        raise ValueError(f"Updater: adam_impl must be one of {sorted(options)}, got {impl!r}")
+    return torch.optim.Adam(params, lr=lr, **options[impl])
+
+
+def _parts(module: nn.Module, name: str) -> list[nn.Parameter]:
+    get = getattr(module, f"{name}_parameters", None)
+    return [p for p in get() if p.requires_grad] if get is not None else []
+
+
+class Updater:
+    """Optimisers, target networks and the update-to-data loop of an actor-critic LossModule.
+
+    Args:
+        loss_module: a LossModule with the parts listed in this module's docstring
+            (e.g. :class:`robozoo.agents.rlpd.RLPDLoss`).
+
+    Keyword Args:
+        utd_ratio: ``G``, critic steps per :meth:`step` (RLPD: 20; SAC: 1).
+        tau: Polyak rate ``τ`` of the target networks (0.005).
+        lr: Adam learning rate of every part (3e-4), unless overridden by
+            ``critic_lr``/``actor_lr``/``alpha_lr``.
+        adam_impl: ``"fused"`` (one fused kernel per optimiser; default), ``"foreach"``
+            (multi-tensor) or ``"single"`` (per-tensor loop).
+        actor_every: take the actor and temperature steps every this many :meth:`step` calls
+            (1 for SAC/RLPD; DDPG/TD3-style delays use more).
+        compile: wrap the critic loss and the actor loss in ``torch.compile`` (off by default:
+            warm-up takes tens of seconds on 2 cores; see ``benchmarks/rlpd_update.py`` for
+            what it buys).
+
+    :meth:`step` returns detached 0-d tensors keyed ``loss/critic``, ``loss/actor``,
+    ``loss/alpha`` and ``train/<other scalar>`` (e.g. ``train/alpha``, ``train/entropy``,
+    ``train/q_mean``); call ``float()`` on them only when logging.
+
+    >>> from tensordict import TensorDict
+    >>> from robozoo.agents import EnsembleCritic, RLPDLoss, make_actor
+    >>> loss = RLPDLoss(make_actor(3, 2, hidden=(8,)), EnsembleCritic(3, 2, num_qs=4, hidden=8))
+    >>> updater = Updater(loss, utd_ratio=2)
+    >>> def sample():
+    ...     return TensorDict({"observation": torch.randn(5, 3), "action": torch.rand(5, 2) * 2 - 1, "next": {
+    ...         "observation": torch.randn(5, 3), "reward": torch.randn(5, 1),
+    ...         "terminated": torch.zeros(5, 1, dtype=torch.bool)}}, [5])
+    >>> sorted(updater.step(sample))
+    ['loss/actor', 'loss/alpha', 'loss/critic', 'train/alpha', 'train/entropy', 'train/q_mean', 'train/target_mean']
+    """
+
+    def __init__(self, loss_module: nn.Module, *, utd_ratio: int = 20, tau: float = 0.005, lr: float = 3e-4,
+                 critic_lr: float | None = None, actor_lr: float | None = None, alpha_lr: float | None = None,
+                 adam_impl: AdamImpl = "fused", actor_every: int = 1, compile: bool = False) -> None:
+        if not hasattr(loss_module, "critic_loss"):
+            raise TypeError(f"Updater: {type(loss_module).__name__} has no critic_loss(td); the loss must expose "
+                            "critic_loss/critic_parameters (and optionally actor_loss/alpha_loss), see robozoo.agents.update")
+        if utd_ratio < 1 or actor_every < 1:
+            raise ValueError(f"Updater: utd_ratio and actor_every must be >= 1, got {utd_ratio} and {actor_every}")
+        if not 0.0 < tau <= 1.0:
+            raise ValueError(f"Updater: tau must be in (0, 1], got {tau}")
+        self.loss_module, self.utd_ratio, self.tau, self.actor_every = loss_module, utd_ratio, tau, actor_every
+        critic_params = _parts(loss_module, "critic")
+        if not critic_params:
+            raise ValueError(f"Updater: {type(loss_module).__name__}.critic_parameters() gave no trainable parameters")
+        self.critic_optimizer = _adam(critic_params, critic_lr or lr, adam_impl)
+        actor_params = _parts(loss_module, "actor") if hasattr(loss_module, "actor_loss") else []
+        alpha_params = _parts(loss_module, "alpha") if hasattr(loss_module, "alpha_loss") else []
+        self.actor_optimizer = _adam(actor_params, actor_lr or lr, adam_impl) if actor_params else None
+        alpha_impl = "foreach" if adam_impl == "fused" else adam_impl  # one scalar: nothing to fuse
+        self.alpha_optimizer = _adam(alpha_params, alpha_lr or lr, alpha_impl) if alpha_params else None
+        self._targets, self._sources = self._target_tensors(loss_module)
+        self._critic_loss = loss_module.critic_loss
+        self._actor_loss = getattr(loss_module, "actor_loss", None)
+        if compile:
+            self._critic_loss = torch.compile(self._critic_loss)
+            self._actor_loss = torch.compile(self._actor_loss) if self._actor_loss is not None else None
+        self.num_steps = 0
+
+    @staticmethod
+    def _target_tensors(loss_module: nn.Module) -> tuple[list[Tensor], list[Tensor]]:
+        targets: list[Tensor] = []
+        sources: list[Tensor] = []
+        pairs = loss_module.target_pairs() if hasattr(loss_module, "target_pairs") else []
+        for target, online in pairs:
+            t = [p for _, p in sorted(target.named_parameters())]
+            s = [p for _, p in sorted(online.named_parameters())]
+            if [x.shape for x in t] != [x.shape for x in s]:
+                raise ValueError(f"Updater: target {type(target).__name__} and online {type(online).__name__} "
+                                 f"parameters differ: {[list(x.shape) for x in t]} vs {[list(x.shape) for x in s]}")
+            targets += [x.data for x in t]
+            sources += [x.data for x in s]
+        return targets, sources
+
+    def critic_step(self, td: TensorDictBase) -> TensorDictBase:
+        """One critic gradient step on ``td`` and one soft target update; returns the loss TensorDict (detached)."""
+        out = self._critic_loss(td)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        out.get("loss_critic").backward()
+        self.critic_optimizer.step()
+        if self._targets:
+            soft_update_(self._targets, self._sources, self.tau)
+        return out.detach()
+
+    def actor_step(self, td: TensorDictBase) -> TensorDictBase:
+        """One actor step, then one temperature step, on ``td``; returns the merged loss TensorDict (detached)."""
+        out = self._actor_loss(td)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        out.get("loss_actor").backward()
+        self.actor_optimizer.step()
+        out = out.detach()
+        if self.alpha_optimizer is not None:
+            alpha_out = self.loss_module.alpha_loss(td)
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_out.get("loss_alpha").backward()
+            self.alpha_optimizer.step()
+            out.update(alpha_out.detach())
+        return out
+
+    def step(self, sample: Callable[[], TensorDictBase]) -> dict[str, Tensor]:
+        """The update for one env step: ``G`` critic steps on ``G`` fresh minibatches, then the actor and α.
+
+        Args:
+            sample: returns a fresh minibatch TensorDict per call (e.g. a
+                :class:`robozoo.replay.mixing.SymmetricSampler`).
+
+        Returns:
+            ``{"loss/critic": ..., "loss/actor": ..., "loss/alpha": ..., "train/...": ...}``, detached
+            0-d tensors from the last critic step and the actor/temperature step.
+        """
+        for _ in range(self.utd_ratio):
+            td = sample()
+            out = self.critic_step(td)
+        self.num_steps += 1
+        if self.actor_optimizer is not None and self.num_steps % self.actor_every == 0:
+            out.update(self.actor_step(td))
+        return {(f"loss/{k[5:]}" if k.startswith("loss_") else f"train/{k}"): v
+                for k, v in out.items() if isinstance(v, Tensor) and v.dim() == 0}
+
+    def state_dict(self) -> dict:
+        """Optimiser states and the step count (the networks live in the loss module's own state_dict)."""
+        return {"num_steps": self.num_steps, "critic_optimizer": self.critic_optimizer.state_dict(),
+                "actor_optimizer": None if self.actor_optimizer is None else self.actor_optimizer.state_dict(),
+                "alpha_optimizer": None if self.alpha_optimizer is None else self.alpha_optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`'s output."""
+        self.num_steps = int(state["num_steps"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        for name in ("actor_optimizer", "alpha_optimizer"):
+            opt = getattr(self, name)
+            if (opt is None) != (state.get(name) is None):
+                raise ValueError(f"Updater.load_state_dict: {name} is {'absent' if opt is None else 'present'} here "
+                                 "but not in the checkpoint; build the Updater with the same loss module")
+            if opt is not None:
+                opt.load_state_dict(state[name])
