@@ -1,0 +1,61 @@
+"""recipes/rlpd.py --smoke and the shared Trainer's checkpoint/resume."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+RLPD = ROOT / "recipes" / "rlpd.py"
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, str(RLPD), *args], capture_output=True, text=True, timeout=600)
+
+
+def test_rlpd_smoke_writes_run_outputs_and_resumes(tmp_path):
+    out = tmp_path / "rlpd"
+    proc = _run("--smoke", "--out", str(out), "--total-env-steps", "150")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 150 and 0.0 <= summary["success_rate"] <= 1.0
+    assert summary["config"]["utd"] == 4 and summary["prior_transitions"] > 0
+    for name in ("config.json", "metrics.csv", "learning_curve.png", "checkpoint.pt", "prior.hdf5"):
+        assert (out / name).exists(), name
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"loss/critic", "loss/actor", "eval/success_rate", "train/alpha"} <= set(header)
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ckpt["state"]["env_steps"] == 150 and len(ckpt["state"]["online"]) == 150
+    # --resume continues from the checkpoint to the new budget instead of starting again
+    proc = _run("--smoke", "--out", str(out), "--total-env-steps", "250", "--resume")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 250
+    assert [h["env_steps"] for h in summary["eval_history"]] == [0, 150, 250]
+
+
+def test_rlpd_presets_build(tmp_path):
+    """SAC (r = 0), SACfD (seeded buffer) and the no-LayerNorm ablation build and take an update."""
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import rlpd
+    from robozoo.replay import make_offline_buffer
+    from robozoo.replay.mixing import make_online_buffer
+
+    env = rlpd.make_task(rlpd.Config())
+    cfg = rlpd.Config(ensemble=3, hidden=16, utd=2, batch_size=8, layernorm=False)
+    actor, loss, updater = rlpd.make_agent(cfg, env)
+    assert loss.critic_network.norms is None
+    from robozoo.collectors import collect_demos, make_expert
+
+    offline = make_offline_buffer(collect_demos(env, make_expert(env), 2))
+    for preset in (dict(offline_ratio=0.0), dict(seeded_buffer=True), dict()):
+        online = make_online_buffer(1000)
+        if not preset.get("seeded_buffer"):
+            online.extend(offline[:4].select(*offline[:4].keys(True, True)).exclude("is_demo", "episode"))
+        sampler = rlpd.make_sampler(rlpd.Config(batch_size=8, **preset), offline, online)
+        batch = sampler()
+        assert batch.batch_size == (8,)
+        out = updater.step(sampler)
+        assert torch.isfinite(out["loss/critic"])
