@@ -14,6 +14,10 @@ from .offline import TRANSITION_KEYS, episodes_to_transitions, load_demo_buffer,
 from .mixing import SymmetricSampler, make_online_buffer, seed_online_buffer, symmetric_split  # noqa: F401
 
 __all__ = [
+    "symmetric_split",
+    "SymmetricSampler",
+    "make_online_buffer",
+    "seed_online_buffer",
     "DatasetError",
     "write_demos",
     "read_demos",
