@@ -78,6 +78,7 @@ def make_env(spec: str, **options: Any):
             f"unknown option(s) {unknown} for {spec!r}: valid options for '{family}:' envs are "
             f"{sorted(set(valid) | {'num_envs'})}"
         )
+    _check_device(options.get("device", "cpu"))
     num_envs = options.get("num_envs")
     if native_batch or num_envs is None:
         return factory(name, **options)
@@ -85,6 +86,18 @@ def make_env(spec: str, **options: Any):
         raise EnvOptionError(f"num_envs must be a positive int or None (unbatched), got {num_envs!r}")
     rest = {k: v for k, v in options.items() if k != "num_envs"}
     return _serial(factory, name, num_envs, rest)
+
+
+def _check_device(device: Any) -> None:
+    """A device that exists here, or an EnvOptionError naming it and the fix."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise EnvOptionError(f"device {device!r} is not a torch device ({err}); use e.g. device='cpu'") from err
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise EnvOptionError(f"device {device!r} was asked for but this machine has no CUDA device; use device='cpu'")
 
 
 def _serial(factory: Callable[..., Any], name: str, num_envs: int, options: dict[str, Any]):

@@ -150,3 +150,8 @@ def test_bad_options_name_valid_choices():
         make_env("gym:reach")
     with pytest.raises(EnvOptionError, match="num_envs must be a positive int"):
         make_env("zoo:reach-2dof", num_envs=0)
+    if not torch.cuda.is_available():
+        with pytest.raises(EnvOptionError, match="no CUDA device; use device='cpu'"):
+            make_env("zoo:reach-2dof", device="cuda")
+    with pytest.raises(EnvOptionError, match="not a torch device"):
+        make_env("dmc:reacher-easy", device="gpu0")
