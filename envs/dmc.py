@@ -33,7 +33,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from .base import EnvOptionError, RobozooEnv
 
-__all__ = ["DMCEnv", "make_dmc_env", "DOMAINS"]
+__all__ = ["DMCEnv", "DOMAINS"]
 
 _EMPTY = torch.Size([])
 
@@ -69,7 +69,9 @@ class DMCEnv(RobozooEnv):
     """One dm_control suite task as an unbatched (``batch_size=[]``) robozoo env.
 
     Args:
-        domain, task: a pair from ``dm_control.suite.ALL_TASKS``, e.g. ``("cheetah", "run")``.
+        name: ``"<domain>-<task>"`` from ``dm_control.suite.ALL_TASKS``, e.g. ``"reacher-easy"``,
+            ``"cheetah-run"``, ``"ball_in_cup-catch"`` (unknown ones raise :class:`EnvOptionError`
+            listing the valid ones).
         from_pixels: also return ``pixels`` uint8 ``[3, pixels_size, pixels_size]``.
         pixels_size: height and width of ``pixels``.
         camera_id: the camera of ``pixels`` and :meth:`render_frame`.
@@ -79,7 +81,6 @@ class DMCEnv(RobozooEnv):
         sparse: reward ``float(success)``; only for tasks with a success (reacher).
         frame_skip: control steps per env step with the same action; rewards are summed.
         device: where the output tensors live.
-        options: the options as given to :func:`make_dmc_env`, kept for :meth:`env_args`.
     """
 
     # frame_skip is done inside _step; tells TorchRL not to wrap the env in a
@@ -88,8 +89,7 @@ class DMCEnv(RobozooEnv):
 
     def __init__(
         self,
-        domain: str,
-        task: str,
+        name: str,
         *,
         from_pixels: bool = False,
         pixels_size: int = 84,
@@ -98,12 +98,35 @@ class DMCEnv(RobozooEnv):
         sparse: bool = False,
         frame_skip: int = 1,
         device: Any = "cpu",
-        options: dict[str, Any] | None = None,
     ):
+        tasks = suite.TASKS_BY_DOMAIN
+        domain, _, task = name.partition("-")
+        if domain not in tasks:
+            raise EnvOptionError(
+                f"unknown dm_control domain {domain!r} in 'dmc:{name}': expected 'dmc:<domain>-<task>' "
+                f"with domain one of {sorted(tasks)}"
+            )
+        if task not in tasks[domain]:
+            raise EnvOptionError(
+                f"unknown task {task!r} for dm_control domain {domain!r} in 'dmc:{name}': valid tasks are "
+                f"{[f'dmc:{domain}-{t}' for t in tasks[domain]]}"
+            )
+        for opt, val in (("pixels_size", pixels_size), ("frame_skip", frame_skip), ("max_steps", max_steps)):
+            if val is not None and (not isinstance(val, int) or isinstance(val, bool) or val < 1):
+                raise EnvOptionError(f"{opt} must be a positive int, got {val!r}")
+        if sparse and not _info(domain, task).has_success:
+            with_success = [f"dmc:{d}-{t}" for d in DOMAINS if DOMAINS[d].has_success for t in tasks[d]]
+            raise EnvOptionError(
+                f"sparse=True needs a task with a success signal; 'dmc:{name}' has none. "
+                f"Tasks with one: {with_success}; or drop sparse=True"
+            )
         super().__init__(device=device, batch_size=[])
         info = _info(domain, task)
         self.spec = f"dmc:{domain}-{task}"
-        self.options = dict(options or {})
+        self.options = dict(
+            from_pixels=from_pixels, pixels_size=pixels_size, camera_id=camera_id,
+            max_steps=max_steps, sparse=sparse, frame_skip=frame_skip,
+        )
         self.language, self.has_success = info.language, info.has_success
         self.arm_names = ("arm",) if info.arm_geoms else ()
         self.object_names = info.object_geoms
@@ -256,54 +279,3 @@ class DMCEnv(RobozooEnv):
     def render_frame(self, height: int = 240, width: int = 320) -> np.ndarray:
         """An RGB ``[height, width, 3]`` uint8 frame from camera ``camera_id``, for videos."""
         return self._physics.render(height, width, camera_id=self.camera_id)
-
-
-def make_dmc_env(
-    name: str,
-    *,
-    from_pixels: bool = False,
-    pixels_size: int = 84,
-    camera_id: int = 0,
-    max_steps: int | None = None,
-    sparse: bool = False,
-    frame_skip: int = 1,
-    device: Any = "cpu",
-) -> DMCEnv:
-    """Factory behind ``make_env("dmc:<domain>-<task>")``; the options are :class:`DMCEnv`'s.
-
-    Args:
-        name: ``"<domain>-<task>"`` from ``dm_control.suite.ALL_TASKS``, e.g. ``"reacher-easy"``,
-            ``"cheetah-run"``, ``"ball_in_cup-catch"``.
-
-    Returns:
-        a :class:`DMCEnv` with ``batch_size=[]``.
-
-    Raises:
-        EnvOptionError: for an unknown domain or task (listing the valid ones) or a bad option.
-    """
-    tasks = suite.TASKS_BY_DOMAIN
-    domain, _, task = name.partition("-")
-    if domain not in tasks:
-        raise EnvOptionError(
-            f"unknown dm_control domain {domain!r} in 'dmc:{name}': expected 'dmc:<domain>-<task>' "
-            f"with domain one of {sorted(tasks)}"
-        )
-    if task not in tasks[domain]:
-        raise EnvOptionError(
-            f"unknown task {task!r} for dm_control domain {domain!r} in 'dmc:{name}': valid tasks are "
-            f"{[f'dmc:{domain}-{t}' for t in tasks[domain]]}"
-        )
-    for opt, val in (("pixels_size", pixels_size), ("frame_skip", frame_skip), ("max_steps", max_steps)):
-        if val is not None and (not isinstance(val, int) or isinstance(val, bool) or val < 1):
-            raise EnvOptionError(f"{opt} must be a positive int, got {val!r}")
-    if sparse and not _info(domain, task).has_success:
-        with_success = [f"dmc:{d}-{t}" for d in DOMAINS if DOMAINS[d].has_success for t in tasks[d]]
-        raise EnvOptionError(
-            f"sparse=True needs a task with a success signal; 'dmc:{name}' has none. "
-            f"Tasks with one: {with_success}; or drop sparse=True"
-        )
-    options = dict(
-        from_pixels=from_pixels, pixels_size=pixels_size, camera_id=camera_id,
-        max_steps=max_steps, sparse=sparse, frame_skip=frame_skip,
-    )
-    return DMCEnv(domain, task, device=device, options=options, **options)

@@ -19,7 +19,7 @@ __all__ = ["make_env", "FAMILIES", "parse_spec"]
 #: function, or an env class whose ``__init__`` takes the name and keyword-only options).
 FAMILIES: dict[str, str] = {
     "zoo": "robozoo.envs.zoo_arm:ZooReachEnv",
-    "dmc": "robozoo.envs.dmc:make_dmc_env",
+    "dmc": "robozoo.envs.dmc:DMCEnv",
     "robosuite": "robozoo.envs.robosuite_env:make_robosuite_env",
 }
 
