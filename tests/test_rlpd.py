@@ -361,3 +361,28 @@ def test_compiled_update_matches_eager():
             torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5)
     for p, q in zip(eager_loss.parameters(), compiled_loss.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
+
+
+def test_rlpd_learns_a_contextual_bandit():
+    """End to end through RLPDLoss + Updater: with r(s, a) = -|a - s|^2 and one-step episodes,
+    the deterministic policy must learn a ~= s (a uniform random policy is ~0.5 off per dim)."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from robozoo.agents import Updater
+
+    torch.manual_seed(0)
+    actor = make_actor(2, 2, hidden=(64, 64))
+    loss = RLPDLoss(actor, EnsembleCritic(2, 2, num_qs=4, hidden=64), num_min_qs=2, backup_entropy=False,
+                    alpha_init=0.01)
+    updater = Updater(loss, utd_ratio=1)
+    n = 4096
+    s, a = torch.rand(n, 2) * 1.6 - 0.8, torch.rand(n, 2) * 2 - 1
+    data = TensorDict({"observation": s, "action": a, "next": {
+        "observation": s, "reward": -((a - s) ** 2).sum(-1, keepdim=True),
+        "terminated": torch.ones(n, 1, dtype=torch.bool)}}, [n])
+    for _ in range(1500):
+        updater.step(lambda: data[torch.randint(n, (128,))])
+    test = torch.rand(256, 2) * 1.6 - 0.8
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        act = actor(TensorDict({"observation": test}, [256]))["action"]
+    assert (act - test).abs().mean() < 0.1
