@@ -11,10 +11,20 @@ def test_evaluate_counts_every_slot_equally():
     """Batched evaluation runs a fixed quota per slot, so fast (successful) episodes are not over-counted."""
     env = make_env("zoo:reach-2dof", num_envs=4)
     env.set_seed(0)
-    eps = list(run_episodes(env, random_policy(env), 10))
+    # An expert ends its episodes early; a policy that never moves runs to max_steps. Mixed in one
+    # batch, the first 10 episodes to finish would all be the expert's: quotas keep 3/3/2/2 per slot.
+    expert = make_expert(env)
+
+    def half_expert(td):
+        td = expert(td)
+        td["action"][2:] = 0.0  # slots 2 and 3 never move
+        return td
+
+    eps = list(run_episodes(env, half_expert, 10))
     assert len(eps) == 10
+    assert sum(e.length == env.max_steps for e in eps) == 4  # slots 2, 3: two full-length episodes each
     res = evaluate(env, random_policy(env), 10)
-    assert res["episodes"] == 10 and res["env_steps"] == sum(res["length_mean"] for _ in range(10)) or True
+    assert res["episodes"] == 10 and res["env_steps"] == round(res["length_mean"] * 10)
     assert 0.0 <= res["success_rate"] <= 1.0
 
 
