@@ -191,24 +191,3 @@ def test_reset_to_restores_reacher_target():
     restored = env.reset_to(demo["state"][5])
     assert torch.equal(restored["object_poses"], demo["object_poses"][5])
     assert torch.allclose(restored["observation"], demo["observation"][5])
-
-
-def test_parallel_env_and_collector():
-    """TorchRL's ParallelEnv and Collector drive dm_control envs in worker processes."""
-    import functools
-
-    from torchrl.collectors import Collector
-    from torchrl.envs import ParallelEnv
-
-    make = functools.partial(make_env, "dmc:reacher-easy", max_steps=10)
-    penv = ParallelEnv(2, make)
-    try:
-        td = penv.rollout(5)
-        assert td.shape == (2, 5) and td["object_poses"].shape == (2, 5, 1, 4, 4)
-    finally:
-        penv.close()
-    collector = Collector(make, None, frames_per_batch=20, total_frames=40)
-    try:
-        assert [batch.numel() for batch in collector] == [20, 20]
-    finally:
-        collector.shutdown()

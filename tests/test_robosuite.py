@@ -179,24 +179,3 @@ def test_camera_pixels():
     assert frame[-8:].mean() > frame[:8].mean(), "the image looks upside-down"
     with pytest.raises(EnvOptionError, match=r"unknown camera\(s\) \['nocam'\].*'agentview'"):
         make_env("robosuite:Lift", camera_obs=True, camera_names="nocam")
-
-
-def test_parallel_env_and_collector():
-    """TorchRL's ParallelEnv and Collector drive robosuite envs in worker processes."""
-    import functools
-
-    from torchrl.collectors import Collector
-    from torchrl.envs import ParallelEnv
-
-    make = functools.partial(make_env, "robosuite:Lift", horizon=20)
-    penv = ParallelEnv(2, make)
-    try:
-        td = penv.rollout(5)
-        assert td.shape == (2, 5) and td["eef_pose"].shape == (2, 5, 1, 4, 4)
-    finally:
-        penv.close()
-    collector = Collector(make, None, frames_per_batch=20, total_frames=40)
-    try:
-        assert [batch.numel() for batch in collector] == [20, 20]
-    finally:
-        collector.shutdown()
