@@ -84,6 +84,7 @@ class Trainer:
         self.log_every, self.checkpoint_every = log_every, checkpoint_every
         self.env_steps, self.episodes = 0, 0
         self.history: list[dict] = []  # evaluation results, in order
+        self.last_eval: dict | None = None
         self._keys = list(TRANSITION_KEYS)
 
     # -- checkpoint -----------------------------------------------------------------
@@ -170,7 +171,7 @@ class Trainer:
             if self.env_steps >= next_ckpt:
                 next_ckpt += self.checkpoint_every
                 self._checkpoint()
-        if not self.history or self.history[-1]["env_steps"] != self.env_steps or not hasattr(self, "last_eval"):
+        if self.last_eval is None or self.last_eval["env_steps"] != self.env_steps:
             self.evaluate()
         self._checkpoint()
         return self.last_eval
