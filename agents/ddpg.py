@@ -58,7 +58,7 @@ from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProces
 from torchrl.objectives import LossModule
 
 from .batch import TRANSITIONS_HINT, read_key
-from .networks import EnsembleCritic
+from .networks import EnsembleCritic, ObservationNormalizer
 
 __all__ = ["make_ddpg_actor", "make_ddpg_exploration", "DDPGLoss"]
 
@@ -79,8 +79,8 @@ def _bounds(action_spec: Bounded | int) -> tuple[Tensor, Tensor]:
 
 
 def make_ddpg_actor(observation_dim: int, action_spec: Bounded | int, *, hidden: Sequence[int] = (400, 300),
-                    final_init: float = 3e-3, observation_key: NestedKey = "observation",
-                    action_key: NestedKey = "action") -> TensorDictSequential:
+                    final_init: float = 3e-3, obs_stats: tuple[Tensor, Tensor] | None = None,
+                    observation_key: NestedKey = "observation", action_key: NestedKey = "action") -> TensorDictSequential:
     """DDPG's deterministic policy ``μ(s)``: ReLU MLP, then tanh scaled to the action box.
 
     Args:
@@ -89,6 +89,8 @@ def make_ddpg_actor(observation_dim: int, action_spec: Bounded | int, *, hidden:
         hidden: hidden widths (Lillicrap et al.: 400, 300).
         final_init: the last layer's weights and bias are drawn from ``U(−final_init, final_init)``
             (3e-3 in the paper: near-zero initial actions); 0 keeps torch's default.
+        obs_stats: optional ``(loc, scale)``: standardise the observation first
+            (:class:`~robozoo.agents.networks.ObservationNormalizer`).
         observation_key, action_key: keys read and written.
 
     Returns:
@@ -106,7 +108,8 @@ def make_ddpg_actor(observation_dim: int, action_spec: Bounded | int, *, hidden:
         with torch.no_grad():
             last.weight.uniform_(-final_init, final_init)
             last.bias.uniform_(-final_init, final_init)
-    trunk = TensorDictModule(mlp, in_keys=[observation_key], out_keys=["action_param"])
+    net = mlp if obs_stats is None else nn.Sequential(ObservationNormalizer(*obs_stats), mlp)
+    trunk = TensorDictModule(net, in_keys=[observation_key], out_keys=["action_param"])
     return TensorDictSequential(trunk, TanhModule(in_keys=["action_param"], out_keys=[action_key], low=low, high=high))
 
 
@@ -180,6 +183,8 @@ class DDPGLoss(LossModule):
         gamma: discount ``γ`` (0.99).
         lambda_bc: ``λ_BC``, the weight of the BC term (0: plain DDPG; the flag is then not read).
         q_filter: apply the BC term only where ``Q̄(s, a_D) > Q̄(s, μ(s))`` (Nair et al. 2018).
+        reward_scale: the TD target uses ``reward_scale · r`` (keeps Q at O(1) for rewards like
+            the Kinova task's +100/−10/−1).
         check_finite: raise a ValueError naming the non-finite batch entries when a loss is
             NaN/inf (one host sync per call).
 
@@ -224,7 +229,8 @@ class DDPGLoss(LossModule):
     out_keys = ["loss_critic", "loss_actor", "q_mean", "target_mean", "td_error", "rl_loss", "bc_loss", "q_filter_rate"]
 
     def __init__(self, actor_network: TensorDictModuleBase, critic_network: EnsembleCritic, *, gamma: float = 0.99,
-                 lambda_bc: float = 0.0, q_filter: bool = True, check_finite: bool = True) -> None:
+                 lambda_bc: float = 0.0, q_filter: bool = True, reward_scale: float = 1.0,
+                 check_finite: bool = True) -> None:
         super().__init__()
         if not isinstance(critic_network, EnsembleCritic):
             raise TypeError(f"DDPGLoss: critic_network must be an EnsembleCritic (num_qs=1 for DDPG), got "
@@ -240,6 +246,7 @@ class DDPGLoss(LossModule):
         self.target_critic_network = deepcopy(critic_network).requires_grad_(False)
         self.gamma, self.lambda_bc, self.q_filter, self.check_finite = float(gamma), float(lambda_bc), q_filter, check_finite
         self._actor_in_key = actor_network.in_keys[0]
+        self.reward_scale = float(reward_scale)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """No value estimator: the TD target is computed in :meth:`critic_loss`."""
@@ -285,7 +292,7 @@ class DDPGLoss(LossModule):
         with torch.no_grad():
             next_action = self._act(self.target_actor_network, next_obs)  # μ'(s')
             next_q = self.target_critic_network(next_obs, next_action).min(0).values  # min_i Q'_i(s', μ'(s'))
-            return reward + self.gamma * not_done * next_q  # Lillicrap et al. 2015, Alg. 1
+            return self.reward_scale * reward + self.gamma * not_done * next_q  # Lillicrap et al. 2015, Alg. 1 (c·r)
 
     def critic_loss(self, td: TensorDictBase) -> TensorDictBase:
         """``L = (1/E) Σ_i mean_b w_b (Q_i(s_b, a_b) − y_b)²``.

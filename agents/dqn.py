@@ -41,9 +41,8 @@ untouched (checked here), so a window that crosses a termination bootstraps from
 terminal observation — produce n-step windows whose ``terminated`` is the window's, and give
 both halves of a mixed batch the key (SymmetricSampler keeps only shared keys).
 
-Target network: soft Polyak by default (``target_pairs``, updated by the Updater after every
-critic step, ``τ`` from the Updater). DQN's hard copy every ``K`` steps is ``τ = 1`` every
-``K`` steps, which the Updater cannot express yet (it needs a ``target_update_period``).
+Target network: ``target_pairs`` for the shared Updater: soft Polyak after every critic step
+(``tau``), or DQN's hard copy every ``C`` steps with ``Updater(tau=1, target_update_period=C)``.
 
 Why not torchrl's ``DQNLoss`` (0.14.1), which has ``double_dqn=True``: (1) it has no margin
 or L2 term and computes everything in one ``forward``; (2) its target parameters are
@@ -76,21 +75,26 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
 from .batch import read_key
+from .networks import ObservationNormalizer
 
 __all__ = ["make_qnet", "GreedyQValueModule", "AnnealedEGreedyModule", "make_dqn_policy", "large_margin_loss",
            "ADQNLoss", "DiscreteBCLoss", "pretrain"]
 
 
-def make_qnet(observation_dim: int, num_actions: int, *, hidden: Sequence[int] = (128, 128)) -> MLP:
+def make_qnet(observation_dim: int, num_actions: int, *, hidden: Sequence[int] = (128, 128),
+              obs_stats: tuple[Tensor, Tensor] | None = None) -> nn.Module:
     """The Q-network: a ReLU MLP from the flat observation to one value per discrete action.
 
     Args:
         observation_dim: ``|S|``.
         num_actions: ``|A|``, the number of discrete actions.
         hidden: hidden widths (ADQN: two layers of 128).
+        obs_stats: optional ``(loc, scale)`` standardising the input first
+            (:class:`~robozoo.agents.networks.ObservationNormalizer`, saved with the network).
 
     Returns:
-        a torchrl :class:`~torchrl.modules.MLP` mapping ``[B, |S|]`` to ``[B, |A|]``.
+        a torchrl :class:`~torchrl.modules.MLP` mapping ``[B, |S|]`` to ``[B, |A|]`` (behind
+        the normaliser in an ``nn.Sequential`` when ``obs_stats`` is given).
 
     >>> make_qnet(3, 4)(torch.zeros(5, 3)).shape
     torch.Size([5, 4])
@@ -98,7 +102,8 @@ def make_qnet(observation_dim: int, num_actions: int, *, hidden: Sequence[int] =
     if observation_dim < 1 or num_actions < 2:
         raise ValueError(f"make_qnet: observation_dim must be >= 1 and num_actions >= 2, got {observation_dim} "
                          f"and {num_actions}")
-    return MLP(in_features=observation_dim, out_features=num_actions, num_cells=list(hidden), activation_class=nn.ReLU)
+    mlp = MLP(in_features=observation_dim, out_features=num_actions, num_cells=list(hidden), activation_class=nn.ReLU)
+    return mlp if obs_stats is None else nn.Sequential(ObservationNormalizer(*obs_stats), mlp)
 
 
 def _num_actions(action_spec: TensorSpec | int) -> int:
@@ -285,6 +290,9 @@ class ADQNLoss(_DiscreteLossBase):
         double_dqn: online argmax, target evaluation (``True``); ``False``: ``max_a Q'(s', a)``.
         lambda_margin: ``λ``, the weight of the large-margin term (DQfD: 1.0); 0 is plain (double) DQN.
         margin: ``l(a_E, a)`` for ``a ≠ a_E`` (DQfD: 0.8).
+        reward_scale: the TD target uses ``reward_scale · r``: the margin is in Q units, so it
+            only separates the demo action when Q's scale is a few units (DQN clips rewards to
+            ±1; the Kinova task's +100/−10/−1 needs 0.01 to get there).
         lambda_l2: ``λ_L2`` of ``(λ_L2/2) Σ θ²`` over the online network (DQfD: 1e-5; 0 turns it off).
         loss_function: the TD error's loss, ``"l2"`` (``δ²``) or ``"smooth_l1"`` (Huber, DQN's
             error clipping), as torchrl's ``distance_loss``.
@@ -339,7 +347,7 @@ class ADQNLoss(_DiscreteLossBase):
 
     def __init__(self, value_network: nn.Module, *, gamma: float = 0.99, double_dqn: bool = True,
                  lambda_margin: float = 1.0, margin: float = 0.8, lambda_l2: float = 1e-5,
-                 loss_function: str = "l2", check_finite: bool = True) -> None:
+                 reward_scale: float = 1.0, loss_function: str = "l2", check_finite: bool = True) -> None:
         super().__init__()
         if isinstance(value_network, TensorDictModuleBase):
             raise TypeError("ADQNLoss: pass the plain Q-network (an nn.Module [B, |S|] -> [B, |A|], e.g. make_qnet), "
@@ -353,7 +361,7 @@ class ADQNLoss(_DiscreteLossBase):
         self.target_value_network = deepcopy(value_network).requires_grad_(False)
         self.gamma, self.double_dqn, self.loss_function = float(gamma), double_dqn, loss_function
         self.lambda_margin, self.margin, self.lambda_l2 = float(lambda_margin), float(margin), float(lambda_l2)
-        self.check_finite = check_finite
+        self.check_finite, self.reward_scale = check_finite, float(reward_scale)
 
     def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
         """``(target, online)`` Q-networks, soft-updated by the Updater after every critic step."""
@@ -375,7 +383,7 @@ class ADQNLoss(_DiscreteLossBase):
                 next_v = q_next_target.gather(-1, a_next).squeeze(-1)  # Q'(s', a*): target (van Hasselt et al. 2016)
             else:
                 next_v = q_next_target.max(-1).values  # max_a Q'(s', a) (Mnih et al. 2015)
-            return reward + discount * not_done * next_v  # y = r + γ^k (1 − d) Q'(s', a*)
+            return self.reward_scale * reward + discount * not_done * next_v  # y = c·r + γ^k (1 − d) Q'(s', a*)
 
     def l2_loss(self) -> Tensor:
         """``(λ_L2 / 2) Σ θ²`` over the online network (gradient ``λ_L2 θ``, = Adam's ``weight_decay``)."""

@@ -18,6 +18,7 @@ from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
+from torch import nn
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -89,11 +90,13 @@ class Trainer:
 
     # -- checkpoint -----------------------------------------------------------------
     def state_dict(self) -> dict:
-        """Everything needed to continue: networks, optimisers, online buffer, counters, RNG."""
+        """Everything needed to continue: networks, optimisers, online buffer (with its sampler's
+        priorities and writer's cursor), exploration state (e.g. ε), counters, RNG."""
         return {
             "loss_module": self.updater.loss_module.state_dict(),
             "updater": self.updater.state_dict(),
-            "online": self.online[:] if len(self.online) else None,
+            "online_buffer": self.online.state_dict(),
+            "policy": self.policy.state_dict() if isinstance(self.policy, nn.Module) else None,
             "env_steps": self.env_steps,
             "episodes": self.episodes,
             "history": self.history,
@@ -101,12 +104,16 @@ class Trainer:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore :meth:`state_dict`'s output (the online buffer is refilled in order)."""
+        """Restore :meth:`state_dict`'s output."""
         self.updater.loss_module.load_state_dict(state["loss_module"])
         self.updater.load_state_dict(state["updater"])
-        if state["online"] is not None:
+        if "online_buffer" in state:
+            self.online.load_state_dict(state["online_buffer"])
+        elif state.get("online") is not None:  # checkpoints before the buffer's own state_dict: refill in order
             self.online.empty()
             self.online.extend(state["online"])
+        if state.get("policy") is not None and isinstance(self.policy, nn.Module):
+            self.policy.load_state_dict(state["policy"])
         self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
         torch.set_rng_state(state["torch_rng"])
 

@@ -6,7 +6,7 @@ One :class:`Updater` serves every off-policy agent whose LossModule splits into 
 ``critic_loss(td)``           TensorDict with ``loss_critic`` (required)
 ``critic_parameters()``       the parameters the critic optimiser steps (required)
 ``target_pairs()``            ``[(target_module, online_module), ...]`` soft-updated after
-                              every critic step (may be empty)
+                              every ``target_update_period``-th critic step (may be empty)
 ``actor_loss(td)``            TensorDict with ``loss_actor`` (optional: DQN/ADQN have none)
 ``actor_parameters()``        (optional)
 ``alpha_loss(td)``            TensorDict with ``loss_alpha`` (optional: SAC/RLPD only)
@@ -17,6 +17,10 @@ Per env step (:meth:`Updater.step`): ``G`` critic steps on ``G`` distinct miniba
 each followed by a Polyak update ``θ' ← (1 − τ) θ' + τ θ`` (one ``torch._foreach_lerp_``
 over all target tensors); then one actor step and one temperature step on the last
 minibatch (Ball et al. 2023, Alg. 1). Every other scalar a loss returns is reported too.
+
+DQN's hard target update (Mnih et al. 2015: copy every ``C`` steps) is ``tau=1,
+target_update_period=C``; ``on_critic_step(batch, out)`` runs after every critic step, e.g.
+to write the loss's ``td_error`` back as priorities (Schaul et al. 2016).
 
 CPU speed notes (measured by ``benchmarks/rlpd_update.py``): Adam runs ``fused=True`` by
 default; :func:`tune_malloc` stops glibc from returning freed activation buffers to the
@@ -97,6 +101,12 @@ class Updater:
         compile: wrap the critic loss and the actor loss in ``torch.compile`` (off by default:
             warm-up takes tens of seconds on 2 cores; see ``benchmarks/rlpd_update.py`` for
             what it buys).
+        target_update_period: update the targets after every this many critic steps (1:
+            Polyak after each, as SAC/RLPD/DDPG; DQN's hard copy every ``C`` steps is
+            ``tau=1, target_update_period=C``).
+        on_critic_step: ``f(batch, out)`` called after every critic step with the minibatch
+            and the detached loss TensorDict (e.g. a prioritised buffer's priority update from
+            ``out["td_error"]``); also an attribute, so a recipe can swap it between phases.
 
     :meth:`step` returns detached 0-d tensors keyed ``loss/critic``, ``loss/actor``,
     ``loss/alpha`` and ``train/<other scalar>`` (e.g. ``train/alpha``, ``train/entropy``,
@@ -116,15 +126,20 @@ class Updater:
 
     def __init__(self, loss_module: nn.Module, *, utd_ratio: int = 20, tau: float = 0.005, lr: float = 3e-4,
                  critic_lr: float | None = None, actor_lr: float | None = None, alpha_lr: float | None = None,
-                 adam_impl: AdamImpl = "fused", actor_every: int = 1, compile: bool = False) -> None:
+                 adam_impl: AdamImpl = "fused", actor_every: int = 1, compile: bool = False,
+                 target_update_period: int = 1,
+                 on_critic_step: Callable[[TensorDictBase, TensorDictBase], None] | None = None) -> None:
         if not hasattr(loss_module, "critic_loss"):
             raise TypeError(f"Updater: {type(loss_module).__name__} has no critic_loss(td); the loss must expose "
                             "critic_loss/critic_parameters (and optionally actor_loss/alpha_loss), see robozoo.agents.update")
-        if utd_ratio < 1 or actor_every < 1:
-            raise ValueError(f"Updater: utd_ratio and actor_every must be >= 1, got {utd_ratio} and {actor_every}")
+        if utd_ratio < 1 or actor_every < 1 or target_update_period < 1:
+            raise ValueError(f"Updater: utd_ratio, actor_every and target_update_period must be >= 1, got {utd_ratio}, "
+                             f"{actor_every} and {target_update_period}")
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"Updater: tau must be in (0, 1], got {tau}")
         self.loss_module, self.utd_ratio, self.tau, self.actor_every = loss_module, utd_ratio, tau, actor_every
+        self.target_update_period, self.on_critic_step = target_update_period, on_critic_step
+        self.num_critic_steps = 0
         critic_params = _parts(loss_module, "critic")
         if not critic_params:
             raise ValueError(f"Updater: {type(loss_module).__name__}.critic_parameters() gave no trainable parameters")
@@ -158,14 +173,18 @@ class Updater:
         return targets, sources
 
     def critic_step(self, td: TensorDictBase) -> TensorDictBase:
-        """One critic gradient step on ``td`` and one soft target update; returns the loss TensorDict (detached)."""
+        """One critic gradient step on ``td``, the target update when due and the hook; returns the loss TensorDict (detached)."""
         out = self._critic_loss(td)
         self.critic_optimizer.zero_grad(set_to_none=True)
         out.get("loss_critic").backward()
         self.critic_optimizer.step()
-        if self._targets:
-            soft_update_(self._targets, self._sources, self.tau)
-        return out.detach()
+        self.num_critic_steps += 1
+        if self._targets and self.num_critic_steps % self.target_update_period == 0:
+            soft_update_(self._targets, self._sources, self.tau)  # θ' ← (1 − τ) θ' + τ θ (τ = 1: copy)
+        out = out.detach()
+        if self.on_critic_step is not None:
+            self.on_critic_step(td, out)
+        return out
 
     def actor_step(self, td: TensorDictBase) -> TensorDictBase:
         """One actor step, then one temperature step, on ``td``; returns the merged loss TensorDict (detached)."""
@@ -204,13 +223,14 @@ class Updater:
 
     def state_dict(self) -> dict:
         """Optimiser states and the step count (the networks live in the loss module's own state_dict)."""
-        return {"num_steps": self.num_steps, "critic_optimizer": self.critic_optimizer.state_dict(),
+        return {"num_steps": self.num_steps, "num_critic_steps": self.num_critic_steps, "critic_optimizer": self.critic_optimizer.state_dict(),
                 "actor_optimizer": None if self.actor_optimizer is None else self.actor_optimizer.state_dict(),
                 "alpha_optimizer": None if self.alpha_optimizer is None else self.alpha_optimizer.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict`'s output."""
         self.num_steps = int(state["num_steps"])
+        self.num_critic_steps = int(state.get("num_critic_steps", self.num_steps * self.utd_ratio))
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         for name in ("actor_optimizer", "alpha_optimizer"):
             opt = getattr(self, name)

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable
 
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
+from .experts import make_expert
 from .rollout import run_episodes
 
-__all__ = ["collect_demos"]
+__all__ = ["collect_demos", "prior_demos"]
 
 
 def collect_demos(
@@ -54,3 +56,33 @@ def collect_demos(
         f"collect_demos kept {len(kept)}/{n} demos after {tried} episodes on {getattr(env, 'spec', env)} "
         f"(success rate {len(kept) / max(tried, 1):.0%}): raise max_attempts or check the expert"
     )
+
+
+def prior_demos(demos: str, make_task: Callable[[], EnvBase], out_dir: str | Path, *, seed: int = 0,
+                name: str = "prior.hdf5") -> tuple[list[TensorDictBase], Path]:
+    """A recipe's prior data: ``demos`` scripted expert demos (written once to ``out_dir/name``) or an HDF5 file.
+
+    Args:
+        demos: a number of scripted demos to generate (``"100"``) or the path of a robomimic /
+            MimicGen / robozoo HDF5 file (validated by :func:`robozoo.replay.read_demos`).
+        make_task: builds the task env the expert runs in (the recipe's own task options).
+        out_dir: the run folder; a resumed run finds its generated file there and reuses it.
+        seed: the demo env is seeded ``seed + 10_000``: other episodes than training and evaluation.
+
+    Returns:
+        ``(episodes, path)``: the episodes in the in-memory format and the file they came from.
+    """
+    from ..replay import read_demos, write_demos  # replay does not import collectors; keep it that way
+
+    if demos.isdigit():
+        path = Path(out_dir) / name
+        if not path.exists():
+            env = make_task()
+            env.set_seed(seed + 10_000)
+            write_demos(path, collect_demos(env, make_expert(env), int(demos)), env.dataset_meta())
+    else:
+        path = Path(demos)
+        if not path.is_file():
+            raise FileNotFoundError(f"--demos {demos!r} is neither a number of scripted demos nor an existing HDF5 file")
+    episodes, _ = read_demos(path)
+    return episodes, path

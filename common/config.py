@@ -90,6 +90,32 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None) -> T:
     return tyro.cli(cls, args=None if argv is None else list(argv), use_underscores=False)
 
 
+def parse_env_options(text: str) -> dict[str, Any]:
+    """``"actions=continuous,max_steps=200"`` -> ``{"actions": "continuous", "max_steps": 200}`` (a recipe's ``--env-options``).
+
+    Values are Python literals where they parse as one (numbers, ``True``/``False``/``None``),
+    strings otherwise; :func:`robozoo.envs.make_env` then names any option the env does not take.
+
+    >>> parse_env_options("actions=continuous, max_steps=200, sparse=True")
+    {'actions': 'continuous', 'max_steps': 200, 'sparse': True}
+    >>> parse_env_options("")
+    {}
+    """
+    import ast
+
+    options: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip().isidentifier():
+            raise ValueError(f"env options must be comma-separated key=value pairs like 'actions=continuous,max_steps=200', "
+                             f"got {item!r} in {text!r}")
+        try:
+            options[key.strip()] = ast.literal_eval(value.strip())
+        except (ValueError, SyntaxError):
+            options[key.strip()] = value.strip()
+    return options
+
+
 def to_jsonable(value: Any) -> Any:
     """Convert ``value`` to plain JSON types (dict, list, str, int, float, bool, None).
 

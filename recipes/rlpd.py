@@ -28,10 +28,10 @@ import torch
 
 from robozoo.agents import EnsembleCritic, RLPDLoss, Updater, make_actor, tune_malloc
 from robozoo.agents.trainer import Trainer
-from robozoo.collectors import collect_demos, make_expert, observation_stats
+from robozoo.collectors import observation_stats, prior_demos
 from robozoo.common import RunConfig, RunOutputs, parse_config, seed_everything
 from robozoo.envs import make_env
-from robozoo.replay import make_offline_buffer, read_demos, write_demos
+from robozoo.replay import make_offline_buffer
 from robozoo.replay.mixing import SymmetricSampler, make_online_buffer, seed_online_buffer
 
 
@@ -128,15 +128,7 @@ def make_task(cfg: Config, **options):
 
 def make_prior(cfg: Config, env, out: Path):
     """The offline buffer: generated scripted demos (``--demos N``) or an HDF5 file (``--demos PATH``)."""
-    if cfg.demos.isdigit():
-        path = out / "prior.hdf5"
-        if not path.exists():  # a resumed run reuses its prior data
-            demo_env = make_task(cfg)
-            demo_env.set_seed(cfg.seed + 10_000)  # other episodes than training and evaluation
-            write_demos(path, collect_demos(demo_env, make_expert(demo_env), int(cfg.demos)), demo_env.dataset_meta())
-    else:
-        path = Path(cfg.demos)
-    episodes, _ = read_demos(path)
+    episodes, path = prior_demos(cfg.demos, lambda: make_task(cfg), out, seed=cfg.seed)
     return make_offline_buffer(episodes, batch_size=cfg.batch_size), path
 
 

@@ -367,6 +367,46 @@ def test_one_updater_step_changes_the_network_and_moves_the_target_by_tau():
     assert all(p.grad is None for p in loss.target_value_network.parameters())
 
 
+def test_hard_target_copy_every_c_steps_and_the_priority_hook():
+    """DQN's hard target (τ = 1, period C): unchanged for C − 1 critic steps, then an exact copy; the hook sees every batch."""
+    torch.manual_seed(0)
+    loss = ADQNLoss(make_qnet(OBS, N, hidden=(8,)))
+    seen = []
+    updater = Updater(loss, utd_ratio=1, tau=1.0, target_update_period=3,
+                      on_critic_step=lambda b, out: seen.append((b.batch_size[0], out["td_error"].shape)))
+    target0 = copy.deepcopy(loss.target_value_network.state_dict())
+    for step in range(1, 7):
+        updater.step(lambda: batch(8, seed=step, demo=[True, False] * 4))
+        target, online = loss.target_value_network.state_dict(), loss.value_network.state_dict()
+        for name in target0:
+            if step % 3 == 0:
+                assert torch.equal(target[name], online[name]), (step, name)
+            elif step < 3:
+                assert torch.equal(target[name], target0[name]), (step, name)
+            else:  # steps 4, 5: still the copy made at step 3, which the online net has moved away from
+                assert not torch.equal(target[name], online[name]), (step, name)
+    assert seen == [(8, torch.Size([8]))] * 6 and updater.num_critic_steps == 6
+    with pytest.raises(ValueError, match="target_update_period"):
+        Updater(loss, target_update_period=0)
+
+
+def test_reward_scale_scales_the_td_target_reward_only():
+    loss = ADQNLoss(make_qnet(OBS, N, hidden=(8,)), reward_scale=0.01)
+    ref = ADQNLoss(make_qnet(OBS, N, hidden=(8,)))
+    ref.load_state_dict(loss.state_dict())
+    b = batch(5)
+    y, y_ref = loss.td_target(b), ref.td_target(b)
+    torch.testing.assert_close(y - y_ref, -0.99 * b["next", "reward"].reshape(5))  # (0.01 − 1) · r
+
+
+def test_qnet_with_obs_stats_standardises_its_input():
+    loc, scale = torch.tensor([1.0, -2.0, 0.5]), torch.tensor([2.0, 4.0, 0.1])
+    net = make_qnet(OBS, N, hidden=(8,), obs_stats=(loc, scale))
+    x = torch.randn(4, OBS)
+    torch.testing.assert_close(net(x), net[1]((x - loc) / scale))
+    assert {"0.loc", "0.inv_scale"} <= set(net.state_dict())
+
+
 # -- bad inputs ---------------------------------------------------------------------------------------
 
 def test_bad_inputs_raise_clear_errors():

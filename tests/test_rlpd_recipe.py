@@ -27,7 +27,7 @@ def test_rlpd_smoke_writes_run_outputs_and_resumes(tmp_path):
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"loss/critic", "loss/actor", "eval/success_rate", "train/alpha"} <= set(header)
     ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
-    assert ckpt["state"]["env_steps"] == 150 and len(ckpt["state"]["online"]) == 150
+    assert ckpt["state"]["env_steps"] == 150 and ckpt["state"]["online_buffer"]["_storage"]["_len"] == 150
     # --resume continues from the checkpoint to the new budget instead of starting again
     proc = _run("--smoke", "--out", str(out), "--total-env-steps", "250", "--resume")
     assert proc.returncode == 0, proc.stderr[-3000:]

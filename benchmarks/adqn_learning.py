@@ -1,0 +1,30 @@
+"""ADQN learning sweep: ADQN vs DQN vs ANN (BC) vs pre-training only vs ADQN without priority, over seeds.
+
+    python benchmarks/adqn_learning.py [--seeds 0 1 2] [--jobs 2] [--out DIR] [-- --total-env-steps 30000]
+
+Every run is ``recipes/adqn.py`` as a user runs it, driven by ``learning_sweep.py`` (one
+subprocess per run, resumable; arguments after ``--`` go to every run).
+
+Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
+
+====================  ==============================================================
+``adqn``              the recipe's defaults (pre-training, demos kept, prioritised)
+``dqn``               ``--demos 0``: double DQN from scratch
+``ann``               ``--bc``: behaviour cloning on the demos
+``pretrain_only``     ``--no-keep-demos``: pre-trained, demos dropped online
+``adqn_no_priority``  ``--no-priority``: uniform replay
+====================  ==============================================================
+
+Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
+"""
+
+from __future__ import annotations
+
+from learning_sweep import sweep
+
+VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only": ["--no-keep-demos"],
+            "adqn_no_priority": ["--no-priority"]}
+TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
+
+if __name__ == "__main__":
+    sweep("adqn.py", VARIANTS, TASKS, description=__doc__.splitlines()[0])

@@ -1,0 +1,118 @@
+"""The learning-sweep driver every ``benchmarks/*_learning.py`` shares: recipe runs × variants × seeds.
+
+Every run is ``recipes/<recipe>`` as a user runs it (one subprocess, one torch thread, so
+``--jobs 2`` fills the two cores), in ``DIR/<variant>/seed<N>``. A run whose
+``summary.json`` exists is skipped, so an interrupted sweep continues where it stopped
+(a run with a checkpoint resumes from it). Arguments after ``--`` go to every run.
+
+Writes ``DIR/curves.png`` (success vs env steps and vs wall-clock, mean and min–max over
+seeds), ``DIR/results.json`` and ``DIR/results.md`` (final success and area under the
+success curve, normalised to [0, 1]), and prints the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_one(recipe: str, variants: dict[str, list[str]], out: Path, variant: str, seed: int, task_flags: list[str],
+            extra: list[str]) -> Path:
+    """One recipe run (skipped when its summary already exists); returns its folder."""
+    run_dir = out / variant / f"seed{seed}"
+    if (run_dir / "summary.json").exists():
+        return run_dir
+    cmd = [sys.executable, str(ROOT / "recipes" / recipe), "--out", str(run_dir), "--seed", str(seed),
+           "--torch-threads", "1", *task_flags, *variants[variant], *extra]
+    resume = ["--resume"] if (run_dir / "checkpoint.pt").exists() else []
+    if run_dir.exists() and not resume:  # a run that died before its first checkpoint: start it again
+        for f in sorted(run_dir.rglob("*"), reverse=True):
+            f.unlink() if f.is_file() else f.rmdir()
+        run_dir.rmdir()
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(out / f"{variant}_seed{seed}.log", "w") as log:
+        proc = subprocess.run(cmd + resume, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed (exit {proc.returncode}); see {out / f'{variant}_seed{seed}.log'}")
+    return run_dir
+
+
+def auc(steps: np.ndarray, success: np.ndarray) -> float:
+    """Area under the success-vs-env-steps curve, normalised by the step range (1.0 = always 100 %)."""
+    return float(np.trapezoid(success, steps) / (steps[-1] - steps[0])) if len(steps) > 1 else float(success[0])
+
+
+def summarise(out: Path, variants: list[str], seeds: list[int]) -> dict:
+    """Table rows per variant and the curves figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
+    rows = {}
+    for variant in variants:
+        hists = [json.loads((out / variant / f"seed{s}" / "summary.json").read_text())["eval_history"] for s in seeds]
+        n = min(len(h) for h in hists)
+        steps = np.array([e["env_steps"] for e in hists[0][:n]], dtype=float)
+        succ = np.array([[e["success_rate"] for e in h[:n]] for h in hists], dtype=float)  # [seeds, evals]
+        wall = np.array([[e.get("wall_s", np.nan) for e in h[:n]] for h in hists], dtype=float)
+        finals, aucs = succ[:, -1], np.array([auc(steps, s) for s in succ])
+        first90 = [next((w for w, s in zip(ws, ss) if s >= 0.9), None) for ws, ss in zip(wall, succ)]
+        rows[variant] = {
+            "final_success_mean": float(finals.mean()), "final_success_std": float(finals.std()),
+            "final_success_per_seed": finals.tolist(), "auc_mean": float(aucs.mean()), "auc_std": float(aucs.std()),
+            "env_steps": int(steps[-1]), "wall_s_mean": float(np.nanmean(wall[:, -1])),
+            "wall_s_to_90pct": first90, "seeds": seeds,
+        }
+        line = ax_s.plot(steps, succ.mean(0), label=variant)[0]
+        ax_s.fill_between(steps, succ.min(0), succ.max(0), color=line.get_color(), alpha=0.2)
+        ax_t.plot(np.nanmean(wall, 0) / 60, succ.mean(0), label=variant, color=line.get_color())
+    ax_s.set(xlabel="env steps", ylabel="eval success rate", ylim=(-0.02, 1.02), title=f"{out.name}: mean, min-max over {len(seeds)} seeds")
+    ax_t.set(xlabel="wall-clock (min, 1 thread per run)", ylabel="eval success rate", ylim=(-0.02, 1.02))
+    ax_s.legend()
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=110)
+    lines = ["| variant | final success (mean ± std) | per seed | AUC (mean ± std) | env steps | wall (min) | min to ≥ 90 % |",
+             "|---|---|---|---|---|---|---|"]
+    for v, r in rows.items():
+        t90 = ", ".join("–" if t is None else f"{t / 60:.1f}" for t in r["wall_s_to_90pct"])
+        lines.append(f"| {v} | {r['final_success_mean']:.0%} ± {r['final_success_std']:.0%} | "
+                     f"{', '.join(f'{x:.0%}' for x in r['final_success_per_seed'])} | {r['auc_mean']:.2f} ± {r['auc_std']:.2f} | "
+                     f"{r['env_steps']} | {r['wall_s_mean'] / 60:.1f} | {t90} |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    result = {"task": out.name, "variants": rows, "curves": str(out / "curves.png"), "table": str(out / "results.md")}
+    (out / "results.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+def sweep(recipe: str, variants: dict[str, list[str]], tasks: dict[str, list[str]], *, description: str,
+          default_seeds: tuple[int, ...] = (0, 1, 2), argv=None) -> dict:
+    """Parse ``--task --variants --seeds --jobs --out [-- recipe flags]``, run what is missing, summarise."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    argv = argv[:argv.index("--")] if "--" in argv else argv
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--task", choices=sorted(tasks), default=next(iter(tasks)))
+    p.add_argument("--variants", nargs="+", choices=sorted(variants), default=list(variants))
+    p.add_argument("--seeds", nargs="+", type=int, default=list(default_seeds))
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--out", default=None, help=f"default: runs/{Path(recipe).stem}_learning/<task>")
+    args = p.parse_args(argv)
+    out = Path(args.out or ROOT / "runs" / f"{Path(recipe).stem}_learning" / args.task)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(v, s) for s in args.seeds for v in args.variants]
+    with ThreadPoolExecutor(args.jobs) as pool:
+        list(pool.map(lambda job: run_one(recipe, variants, out, job[0], job[1], tasks[args.task], extra), jobs))
+    result = summarise(out, args.variants, args.seeds)
+    print(json.dumps(result, indent=2))
+    return result

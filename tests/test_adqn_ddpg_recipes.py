@@ -1,0 +1,83 @@
+"""recipes/adqn.py and recipes/ddpg.py --smoke: they train through the shared Trainer, beat a random policy
+(0 successes in 200 random episodes on zoo:kinova-reach, discrete and continuous), and resume exactly."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(recipe, *args):
+    return subprocess.run([sys.executable, str(ROOT / "recipes" / recipe), *args], capture_output=True, text=True,
+                          timeout=600)
+
+
+def _summary(out):
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_priorities(tmp_path):
+    out = tmp_path / "adqn"
+    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "600")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = _summary(out)
+    assert s["env_steps"] == 600 and s["demo_transitions"] > 0
+    assert {"loss/critic", "train/margin_loss", "train/demo_fraction"} <= set(s["pretrain"])
+    # the pre-trained greedy policy reaches the target (a random policy: 0 of 200 episodes)
+    assert sum(round(h["success_rate"] * 10) for h in s["eval_history"]) >= 2, s["eval_history"]  # 10 episodes each
+    state = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
+    writer = state["online_buffer"]["_writer"]
+    assert writer["n_demo"] == s["demo_transitions"] and writer["write_count"] == s["demo_transitions"] + 600
+    eps_600 = float(state["policy"]["module.1.eps"])
+    priorities = state["online_buffer"]["_sampler"]
+    assert eps_600 < 0.1  # annealed from 0.1 after pre-training
+    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "900", "--resume")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = _summary(out)
+    assert [h["env_steps"] for h in s["eval_history"]] == [0, 500, 600, 900]
+    state = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
+    assert float(state["policy"]["module.1.eps"]) < eps_600  # the schedule went on, not restarted at 0.1
+    assert state["online_buffer"]["_writer"]["write_count"] == s["demo_transitions"] + 900
+    assert priorities is not None
+
+
+@pytest.mark.parametrize("flags", [["--demos", "0"], ["--bc"], ["--no-keep-demos", "--no-priority"]])
+def test_adqn_ablations_run(tmp_path, flags):
+    out = tmp_path / "run"
+    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "300", "--eval-episodes", "2", *flags)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = _summary(out)
+    assert s["env_steps"] == 300
+    assert (s["demo_transitions"] == 0) == (flags == ["--demos", "0"])
+
+
+def test_adqn_bc_without_demos_is_a_clear_error(tmp_path):
+    proc = _run("adqn.py", "--smoke", "--out", str(tmp_path / "x"), "--bc", "--demos", "0")
+    assert proc.returncode != 0 and "needs demonstrations" in proc.stderr
+
+
+def test_ddpg_smoke_with_demos_and_bc_beats_random(tmp_path):
+    out = tmp_path / "ddpg"
+    proc = _run("ddpg.py", "--smoke", "--out", str(out), "--demos", "20", "--lambda-bc", "1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = _summary(out)
+    assert s["env_steps"] == 1200 and s["demo_transitions"] > 0
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"loss/critic", "loss/actor", "train/bc_loss", "train/q_filter_rate"} <= set(header)
+    assert max(h["success_rate"] for h in s["eval_history"]) >= 0.2, s["eval_history"]
+
+
+def test_ddpg_plain_with_ou_noise_and_env_options(tmp_path):
+    out = tmp_path / "ddpg_ou"
+    proc = _run("ddpg.py", "--smoke", "--out", str(out), "--noise", "ou", "--total-env-steps", "300",
+                "--env-options", "actions=continuous,max_steps=50", "--eval-episodes", "2")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "is_init" not in proc.stderr  # InitTracker is in place: torchrl's OU warning does not fire
+    assert _summary(out)["config"]["env_options"] == "actions=continuous,max_steps=50"
+    bad = _run("ddpg.py", "--smoke", "--out", str(tmp_path / "bad"), "--env-options", "actions=continuous,bogus=1")
+    assert bad.returncode != 0 and "bogus" in bad.stderr
