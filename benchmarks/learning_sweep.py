@@ -46,58 +46,68 @@ def run_one(recipe: str, variants: dict[str, list[str]], out: Path, variant: str
     return run_dir
 
 
-def auc(steps: np.ndarray, success: np.ndarray) -> float:
-    """Area under the success-vs-env-steps curve, normalised by the step range (1.0 = always 100 %)."""
-    return float(np.trapezoid(success, steps) / (steps[-1] - steps[0])) if len(steps) > 1 else float(success[0])
+def auc(steps: np.ndarray, values: np.ndarray) -> float:
+    """Area under the metric-vs-env-steps curve over the step range (for success: 1.0 = always 100 %)."""
+    return float(np.trapezoid(values, steps) / (steps[-1] - steps[0])) if len(steps) > 1 else float(values[0])
 
 
-def summarise(out: Path, variants: list[str], seeds: list[int]) -> dict:
-    """Table rows per variant and the curves figure."""
+def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "success_rate") -> dict:
+    """Table rows per variant and the curves figure, for ``metric`` (an eval_history key: success_rate or return_mean)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    is_rate = metric == "success_rate"
+    label = "eval success rate" if is_rate else f"eval {metric.replace('_', ' ')}"
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
     rows = {}
     for variant in variants:
         hists = [json.loads((out / variant / f"seed{s}" / "summary.json").read_text())["eval_history"] for s in seeds]
         n = min(len(h) for h in hists)
         steps = np.array([e["env_steps"] for e in hists[0][:n]], dtype=float)
-        succ = np.array([[e["success_rate"] for e in h[:n]] for h in hists], dtype=float)  # [seeds, evals]
+        vals = np.array([[e[metric] for e in h[:n]] for h in hists], dtype=float)  # [seeds, evals]
         wall = np.array([[e.get("wall_s", np.nan) for e in h[:n]] for h in hists], dtype=float)
-        finals, aucs = succ[:, -1], np.array([auc(steps, s) for s in succ])
-        first90 = [next((w for w, s in zip(ws, ss) if s >= 0.9), None) for ws, ss in zip(wall, succ)]
+        finals, aucs = vals[:, -1], np.array([auc(steps, v) for v in vals])
+        first90 = [next((w for w, v in zip(ws, vs) if v >= 0.9), None) for ws, vs in zip(wall, vals)] if is_rate else None
         rows[variant] = {
-            "final_success_mean": float(finals.mean()), "final_success_std": float(finals.std()),
-            "final_success_per_seed": finals.tolist(), "auc_mean": float(aucs.mean()), "auc_std": float(aucs.std()),
+            "metric": metric, "final_mean": float(finals.mean()), "final_std": float(finals.std()),
+            "final_per_seed": finals.tolist(), "auc_mean": float(aucs.mean()), "auc_std": float(aucs.std()),
             "env_steps": int(steps[-1]), "wall_s_mean": float(np.nanmean(wall[:, -1])),
             "wall_s_to_90pct": first90, "seeds": seeds,
         }
-        line = ax_s.plot(steps, succ.mean(0), label=variant)[0]
-        ax_s.fill_between(steps, succ.min(0), succ.max(0), color=line.get_color(), alpha=0.2)
-        ax_t.plot(np.nanmean(wall, 0) / 60, succ.mean(0), label=variant, color=line.get_color())
-    ax_s.set(xlabel="env steps", ylabel="eval success rate", ylim=(-0.02, 1.02), title=f"{out.name}: mean, min-max over {len(seeds)} seeds")
-    ax_t.set(xlabel="wall-clock (min, 1 thread per run)", ylabel="eval success rate", ylim=(-0.02, 1.02))
+        line = ax_s.plot(steps, vals.mean(0), label=variant)[0]
+        ax_s.fill_between(steps, vals.min(0), vals.max(0), color=line.get_color(), alpha=0.2)
+        ax_t.plot(np.nanmean(wall, 0) / 60, vals.mean(0), label=variant, color=line.get_color())
+    ylim = (-0.02, 1.02) if is_rate else None
+    ax_s.set(xlabel="env steps", ylabel=label, ylim=ylim, title=f"{out.name}: mean, min-max over {len(seeds)} seeds")
+    ax_t.set(xlabel="wall-clock (min, 1 thread per run)", ylabel=label, ylim=ylim)
     ax_s.legend()
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=110)
-    lines = ["| variant | final success (mean ± std) | per seed | AUC (mean ± std) | env steps | wall (min) | min to ≥ 90 % |",
-             "|---|---|---|---|---|---|---|"]
+    fmt = (lambda x: f"{x:.0%}") if is_rate else (lambda x: f"{x:.1f}")
+    name = "success" if is_rate else metric.replace("_", " ")
+    lines = [f"| variant | final {name} (mean ± std) | per seed | AUC (mean ± std) | env steps | wall (min) |"
+             + (" min to ≥ 90 % |" if is_rate else ""), "|---|---|---|---|---|---|" + ("---|" if is_rate else "")]
     for v, r in rows.items():
-        t90 = ", ".join("–" if t is None else f"{t / 60:.1f}" for t in r["wall_s_to_90pct"])
-        lines.append(f"| {v} | {r['final_success_mean']:.0%} ± {r['final_success_std']:.0%} | "
-                     f"{', '.join(f'{x:.0%}' for x in r['final_success_per_seed'])} | {r['auc_mean']:.2f} ± {r['auc_std']:.2f} | "
-                     f"{r['env_steps']} | {r['wall_s_mean'] / 60:.1f} | {t90} |")
+        line = (f"| {v} | {fmt(r['final_mean'])} ± {fmt(r['final_std'])} | {', '.join(fmt(x) for x in r['final_per_seed'])} | "
+                f"{r['auc_mean']:.2f} ± {r['auc_std']:.2f} | {r['env_steps']} | {r['wall_s_mean'] / 60:.1f} |")
+        if is_rate:
+            line += " " + ", ".join("–" if t is None else f"{t / 60:.1f}" for t in r["wall_s_to_90pct"]) + " |"
+        lines.append(line)
     (out / "results.md").write_text("\n".join(lines) + "\n")
-    result = {"task": out.name, "variants": rows, "curves": str(out / "curves.png"), "table": str(out / "results.md")}
+    result = {"task": out.name, "metric": metric, "variants": rows, "curves": str(out / "curves.png"),
+              "table": str(out / "results.md")}
     (out / "results.json").write_text(json.dumps(result, indent=2))
     return result
 
 
 def sweep(recipe: str, variants: dict[str, list[str]], tasks: dict[str, list[str]], *, description: str,
-          default_seeds: tuple[int, ...] = (0, 1, 2), argv=None) -> dict:
-    """Parse ``--task --variants --seeds --jobs --out [-- recipe flags]``, run what is missing, summarise."""
+          metrics: dict[str, str] | None = None, default_seeds: tuple[int, ...] = (0, 1, 2), argv=None) -> dict:
+    """Parse ``--task --variants --seeds --jobs --out [-- recipe flags]``, run what is missing, summarise.
+
+    ``metrics``: the eval_history key each task is judged by (default ``success_rate``).
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     extra = argv[argv.index("--") + 1:] if "--" in argv else []
     argv = argv[:argv.index("--")] if "--" in argv else argv
@@ -113,6 +123,6 @@ def sweep(recipe: str, variants: dict[str, list[str]], tasks: dict[str, list[str
     jobs = [(v, s) for s in args.seeds for v in args.variants]
     with ThreadPoolExecutor(args.jobs) as pool:
         list(pool.map(lambda job: run_one(recipe, variants, out, job[0], job[1], tasks[args.task], extra), jobs))
-    result = summarise(out, args.variants, args.seeds)
+    result = summarise(out, args.variants, args.seeds, (metrics or {}).get(args.task, "success_rate"))
     print(json.dumps(result, indent=2))
     return result

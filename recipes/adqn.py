@@ -181,14 +181,14 @@ def main(cfg: Config) -> dict:
     online = demo_buffer if (demo_buffer is not None and cfg.keep_demos and not cfg.bc) else make_buffer(cfg, None)
     sampler = demo_buffer if cfg.bc else online
     state = run.load_checkpoint() if cfg.resume else None
-    pretrained = {}
-    if demo_buffer is not None and cfg.pretrain_steps > 0 and state is None:
+    pretrained, pretraining = {}, demo_buffer is not None and cfg.pretrain_steps > 0
+    if pretraining and state is None:  # a resumed run was pre-trained before its first checkpoint
         if not cfg.bc and cfg.priority:
             updater.on_critic_step = priority_hook(demo_buffer)
         pretrained = {k: float(v) for k, v in pretrain(updater, demo_buffer.sample, cfg.pretrain_steps).items()}
         run.log({f"train/pretrain_{k.split('/')[-1]}": v for k, v in pretrained.items()}, 0)
     updater.on_critic_step = priority_hook(sampler) if (cfg.priority and not cfg.bc) else None
-    warmup = cfg.warmup_steps if cfg.warmup_steps is not None else (0 if pretrained else 1000)
+    warmup = cfg.warmup_steps if cfg.warmup_steps is not None else (0 if pretraining else 1000)
     trainer = Trainer(env, policy, updater, sampler.sample, online, run, total_env_steps=cfg.total_env_steps,
                       warmup_steps=warmup, eval_env=eval_env, eval_every=cfg.eval_every,
                       eval_episodes=cfg.eval_episodes, checkpoint_every=cfg.checkpoint_every, log_every=cfg.log_every)

@@ -1,0 +1,30 @@
+"""DDPG learning sweep: DDPG vs DDPG + demos (50/50 batches) vs DDPG + demos + Q-filtered BC, over seeds.
+
+    python benchmarks/ddpg_learning.py --task kinova|reacher [--seeds 0 1 2] [--jobs 2] [-- --total-env-steps N]
+
+Every run is ``recipes/ddpg.py`` as a user runs it, driven by ``learning_sweep.py`` (one
+subprocess per run, resumable; arguments after ``--`` go to every run).
+
+Variants (the ADQN paper's future work, with Nair et al. 2018's demo terms):
+
+=============  =================================================================
+``ddpg``       no demos
+``ddpg_demos`` ``--demos 50``: symmetric 50/50 demo/agent batches
+``ddpg_bc``    ``--demos 50 --lambda-bc 1``: the same, plus Q-filtered BC
+=============  =================================================================
+
+Tasks: ``kinova`` (continuous ``zoo:kinova-reach``, judged by success rate) and ``reacher``
+(``dmc:reacher-easy``, 100 steps with action repeat 2, judged by return: a random policy
+touches the target in 20 % of its episodes, so success says little there).
+"""
+
+from __future__ import annotations
+
+from learning_sweep import sweep
+
+VARIANTS = {"ddpg": [], "ddpg_demos": ["--demos", "50"], "ddpg_bc": ["--demos", "50", "--lambda-bc", "1"]}
+TASKS = {"kinova": [], "reacher": ["--env", "dmc:reacher-easy", "--env-options", "max_steps=100,frame_skip=2"]}
+METRICS = {"kinova": "success_rate", "reacher": "return_mean"}
+
+if __name__ == "__main__":
+    sweep("ddpg.py", VARIANTS, TASKS, metrics=METRICS, description=__doc__.splitlines()[0])
