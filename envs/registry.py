@@ -21,6 +21,7 @@ ZOO_TASKS: dict[str, str] = {
     "reach-3dof": "robozoo.envs.zoo_arm:ZooReachEnv",
     "reach-4dof": "robozoo.envs.zoo_arm:ZooReachEnv",
     "kinova-reach": "robozoo.envs.kinova:KinovaReachEnv",
+    "place-2d": "robozoo.envs.zoo_arm:ZooPlaceEnv",
 }
 
 #: family prefix -> "module:factory", or a table task name -> "module:factory". Each factory

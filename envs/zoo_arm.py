@@ -50,7 +50,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from .base import EnvOptionError, RobozooEnv
 
-__all__ = ["ArmKinematics", "ARMS", "ZooReachEnv"]
+__all__ = ["ArmKinematics", "GantryKinematics", "ARMS", "ZooReachEnv", "ZooPlaceEnv"]
 
 
 @dataclass(frozen=True)
@@ -186,9 +186,78 @@ def _closest_valid(candidates: list[np.ndarray], q_init: np.ndarray, arm: ArmKin
     return np.clip(best, arm.low, arm.high)
 
 
+@dataclass(frozen=True)
+class GantryKinematics:
+    """A planar Cartesian gantry (two slide joints, x then y) carrying the object of ``zoo:place-2d``.
+
+    The same interface as :class:`ArmKinematics` (``dof``, ``low``, ``high``, ``fk``, ``ik``),
+    so the reaching env, the IK expert and the ideal kinematic model serve it unchanged:
+    the "joint angles" are the carriage position ``(x, y)`` in metres, the end effector is
+    the carried object at height ``height``, and IK is the target's ``(x, y)``.
+
+    Args:
+        ranges: the carriage travel per axis (m), ``[2, 2]``.
+        height: the object's height above the table (m).
+        target: the fixed placing target ``(x, y)`` (m).
+    """
+
+    ranges: tuple[tuple[float, float], ...]
+    height: float
+    target: tuple[float, float]
+
+    dof = property(lambda self: len(self.ranges))
+    low = property(lambda self: np.array([r[0] for r in self.ranges]))
+    high = property(lambda self: np.array([r[1] for r in self.ranges]))
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """Object poses ``[..., 4, 4]``: identity rotation at ``(x, y, height)``.
+
+        >>> np.round(ARMS["place-2d"].fk(np.array([0.2, 0.3]))[:3, 3], 6).tolist()
+        [0.2, 0.3, 0.02]
+        """
+        q = np.asarray(q, dtype=np.float64)
+        T = np.broadcast_to(np.eye(4), (*q.shape[:-1], 4, 4)).copy()
+        T[..., 0, 3], T[..., 1, 3], T[..., 2, 3] = q[..., 0], q[..., 1], self.height
+        return T
+
+    def ik(self, target: np.ndarray, q_init: np.ndarray, n_sweep: int = 0) -> np.ndarray:
+        """The carriage position that puts the object on ``target`` (``[..., 3]``), within the travel."""
+        return np.clip(np.asarray(target, dtype=np.float64)[..., :2], self.low, self.high)
+
+    def mjcf(self, *, kp: float = 2000.0, mass: float = 0.1, timestep: float = 0.002) -> str:
+        """Two stacked slide joints with critically damped position servos, the object box and the target."""
+        damping = 2.0 * math.sqrt(kp * (2 * mass + 0.001))  # each axis moves both carriages' mass at most
+        (xlo, xhi), (ylo, yhi) = self.ranges
+        return f"""<mujoco model="zoo-gantry">
+  <option timestep="{timestep}" gravity="0 0 0" integrator="implicitfast"/>
+  <worldbody>
+    <light pos="0.5 0.5 1.5" dir="0 0 -1"/>
+    <geom type="plane" pos="0.5 0.5 0" size="0.6 0.6 0.01" rgba=".9 .9 .9 1" contype="0" conaffinity="0"/>
+    <camera name="side" pos="0.5 -0.6 1.2" xyaxes="1 0 0 0 0.8 0.6"/>
+    <body name="carriage_x">
+      <joint name="x" type="slide" axis="1 0 0" range="{xlo} {xhi}" damping="{damping:.4f}" armature="0.001"/>
+      <geom type="box" size="0.01 0.6 0.005" pos="0 0.5 {self.height + 0.03}" mass="{mass}" contype="0" conaffinity="0"/>
+      <body name="carriage_y">
+        <joint name="y" type="slide" axis="0 1 0" range="{ylo} {yhi}" damping="{damping:.4f}" armature="0.001"/>
+        <geom type="box" size="0.015 0.015 0.015" pos="0 0 {self.height}" mass="{mass}" rgba="0.2 0.4 0.9 1"/>
+        <site name="eef" pos="0 0 {self.height}" size="0.005"/>
+      </body>
+    </body>
+    <body name="target" mocap="true">
+      <geom type="cylinder" size="0.01 0.001" rgba="1 0 0 0.6" contype="0" conaffinity="0"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <position joint="x" kp="{kp}" ctrlrange="{xlo} {xhi}"/>
+    <position joint="y" kp="{kp}" ctrlrange="{ylo} {yhi}"/>
+  </actuator>
+</mujoco>
+"""
+
+
 _D = math.radians
-#: The zoo arms (see the module docstring for the table).
-ARMS: dict[str, ArmKinematics] = {
+#: The zoo arms (see the module docstring for the table), and the placing gantry.
+ARMS: dict[str, ArmKinematics | GantryKinematics] = {
     "reach-2dof": ArmKinematics(False, 0.0, (0.125, 0.125), ((0.0, math.pi), (_D(-150), _D(150)))),
     "reach-3dof": ArmKinematics(
         True, 0.07, (0.125, 0.125), ((_D(-90), _D(90)), (_D(15), _D(165)), (_D(-90), _D(90)))
@@ -199,11 +268,15 @@ ARMS: dict[str, ArmKinematics] = {
         (0.125, 0.125, 0.10),
         ((_D(-90), _D(90)), (_D(15), _D(165)), (_D(-90), _D(90)), (_D(-90), _D(90))),
     ),
+    # the thesis' planar placing study: target (500, 500) mm, steps of at most 30 mm per axis
+    "place-2d": GantryKinematics(((0.0, 1.0), (0.0, 1.0)), 0.02, (0.5, 0.5)),
 }
 
 
-def arm_mjcf(arm: ArmKinematics, *, kp: float = 50.0, timestep: float = 0.002) -> str:
-    """The MJCF of one arm (+ a mocap target sphere), built from its kinematics."""
+def arm_mjcf(arm: ArmKinematics | GantryKinematics, *, kp: float = 50.0, timestep: float = 0.002) -> str:
+    """The MJCF of one arm (+ a mocap target sphere), built from its kinematics (the gantry builds its own)."""
+    if isinstance(arm, GantryKinematics):
+        return arm.mjcf(timestep=timestep)
     link_mass = 0.1
 
     def damping(j: int) -> float:
@@ -356,14 +429,17 @@ class ZooReachEnv(RobozooEnv):
         idx = np.arange(self._nb) if mask is None else np.flatnonzero(mask.reshape(self._nb).numpy())
         k, n = len(idx), self.arm.dof
         q0 = self._rng.uniform(self._low, self._high, size=(k, n))
-        qt = self._rng.uniform(self._low, self._high, size=(k, n))
-        self._target[idx] = self.arm.fk(qt)[:, :3, 3]
+        self._target[idx] = self._sample_targets(k)
         st = np.zeros((k, self._nstate))
         st[:, 1 : 1 + n] = q0  # time 0, qpos q0, qvel 0
         self._state[idx] = st
         self._t[idx] = 0
         zeros = np.zeros(self._nb, dtype=bool)
         return self._observe({"done": zeros, "terminated": zeros, "truncated": zeros})
+
+    def _sample_targets(self, k: int) -> np.ndarray:
+        """``k`` targets ``[k, 3]``: forward kinematics of uniform joint draws, so every target is reachable."""
+        return self.arm.fk(self._rng.uniform(self._low, self._high, size=(k, self.arm.dof)))[:, :3, 3]
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         a = tensordict.get("action").reshape(self._nb, -1).numpy().astype(np.float64)
@@ -433,3 +509,39 @@ class ZooReachEnv(RobozooEnv):
         mujoco.mj_forward(self.model, self.data)
         self._renderer.update_scene(self.data, camera="side")
         return self._renderer.render().copy()
+
+
+class ZooPlaceEnv(ZooReachEnv):
+    """``zoo:place-2d``: carry an object on a planar gantry to the fixed target (the thesis' placing study).
+
+    Everything is :class:`ZooReachEnv` on :class:`GantryKinematics` (table in
+    docs/ARCHITECTURE.md, "The zoo arms"): the object starts uniformly in the 1 m × 1 m
+    travel, the target is ``(0.5, 0.5)`` m, an action ``a ∈ [-1, 1]²`` commands a carriage step
+    of ``a · max_delta`` (default 0.03 m: the thesis' ±30 mm), with the same uniform actuation
+    noise, tolerance (1 cm), sparse/dense rewards and episode length. The observation keeps
+    the arms' layout ``[q (2) = carriage x, y, object xyz (3), target xyz (3)]``, so planners,
+    the IK expert and the ideal model read it as they read the arms'.
+
+    >>> from robozoo.envs import make_env
+    >>> env = make_env("zoo:place-2d")
+    >>> td = env.reset()
+    >>> td["observation"].shape, td["observation"][5:].tolist()
+    (torch.Size([8]), [0.5, 0.5, 0.019999999552965164])
+    """
+
+    def __init__(self, name: str = "place-2d", *, num_envs: int | None = None, noise: float = 0.0,
+                 max_delta: float = 0.03, tolerance: float = 0.01, max_steps: int = 50, sparse: bool = False,
+                 terminate_on_success: bool = True, frame_skip: int = 20, render_size: int = 240,
+                 device: str = "cpu") -> None:
+        if name not in ARMS or not isinstance(ARMS[name], GantryKinematics):
+            raise EnvOptionError(f"ZooPlaceEnv: {name!r} is not a placing task; valid: "
+                                 f"{['zoo:' + k for k, v in ARMS.items() if isinstance(v, GantryKinematics)]}")
+        super().__init__(name, num_envs=num_envs, noise=noise, max_delta=max_delta, tolerance=tolerance,
+                         max_steps=max_steps, sparse=sparse, terminate_on_success=terminate_on_success,
+                         frame_skip=frame_skip, render_size=render_size, device=device)
+        self.language = "place the blue block on the red target"
+        self.object_names = ("target",)
+
+    def _sample_targets(self, k: int) -> np.ndarray:
+        """The fixed target (thesis: (500, 500) mm) at the object's height, ``[k, 3]``."""
+        return np.tile([*self.arm.target, self.arm.height], (k, 1))

@@ -156,3 +156,28 @@ def test_bad_options_name_valid_choices():
             make_env("zoo:reach-2dof", device="cuda")
     with pytest.raises(EnvOptionError, match="not a torch device"):
         make_env("dmc:reacher-easy", device="gpu0")
+
+
+def test_place_2d_matches_the_thesis_placing_study():
+    """zoo:place-2d: fixed target (500, 500) mm, carriage steps of at most 30 mm per axis, the arms' obs layout."""
+    import numpy as np
+
+    from robozoo.collectors import evaluate, make_expert
+    from robozoo.envs import make_env
+    from robozoo.envs.zoo_arm import ARMS, GantryKinematics
+
+    env = make_env("zoo:place-2d", num_envs=8)
+    env.set_seed(0)
+    td = env.reset()
+    obs = td["observation"]
+    assert obs.shape == (8, 8) and isinstance(env.arm, GantryKinematics) and env.max_delta == 0.03
+    torch.testing.assert_close(obs[:, 5:7], torch.full((8, 2), 0.5))  # the fixed target
+    torch.testing.assert_close(obs[:, 2:4], obs[:, :2])  # the object rides on the carriage
+    td["action"] = torch.ones(8, 2) * torch.tensor([1.0, -1.0])
+    nxt = env.step(td)["next"]["observation"]
+    moved = (nxt[:, :2] - obs[:, :2]).abs()
+    free = ((obs[:, :2] > 0.05) & (obs[:, :2] < 0.95)).all(-1)  # away from the travel limits
+    assert ((moved[free] > 0.02) & (moved[free] <= 0.0301)).all(), moved  # servo lag: 80-100 % of 30 mm
+    assert np.allclose(ARMS["place-2d"].ik(np.array([0.3, 0.7, 0.02]), np.zeros(2)), [0.3, 0.7])
+    env.set_seed(1)
+    assert evaluate(env, make_expert(env), 40)["success_rate"] == 1.0

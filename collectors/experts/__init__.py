@@ -45,6 +45,7 @@ EXPERTS: dict[str, Callable] = {
     "zoo:reach-2dof": _zoo,
     "zoo:reach-3dof": _zoo,
     "zoo:reach-4dof": _zoo,
+    "zoo:place-2d": _zoo,
     "zoo:kinova-reach": _kinova,
     "dmc:reacher-easy": _reacher,
     "dmc:reacher-hard": _reacher,
