@@ -361,6 +361,17 @@ class CMAESPlanner(MPCPlannerBase):
         sigma: initial step size in action units (the mean starts at the box centre).
         tol: stop early once the search distribution is narrower than this (action units).
         backend: ``"torch"`` (:func:`cmaes_minimize`) or ``"cma"`` (pycma).
+        escape_steps: ``R > 0`` turns on the stall escape (torch backend, :class:`DynamicsModelEnv`):
+            where the best ``H``-step plan predicts no progress (its first reward is not above
+            the current state's by ``escape_tol``), search again for one action *held* for ``R``
+            steps, scored by the predicted return over those ``R`` steps, and take it. A greedy
+            step on −distance stalls against joint limits (the straight Cartesian path leaves
+            the joint box); a held joint-space step is a straight line in joint space, so the
+            search sees configurations up to ``R · max_delta`` away and walks around the limit.
+            The held path is scored by its best predicted reward (closest approach), less
+            ``escape_tol`` per step so that sooner wins. It costs ``R`` model calls per
+            generation, but only on stalled states.
+        escape_tol: the progress (reward units: metres for the arms) below which a step counts as stalled.
         use_rollout: score with ``env.rollout`` even on a :class:`DynamicsModelEnv`.
         seed: seeds the search (``None``: torch's global RNG).
         reward_key, action_key: as for torchrl's planners.
@@ -368,6 +379,7 @@ class CMAESPlanner(MPCPlannerBase):
 
     def __init__(self, env: EnvBase, planning_horizon: int = 1, optim_steps: int = 15, population: int | None = 32, *,
                  sigma: float = 0.5, tol: float = 1e-3, backend: Literal["torch", "cma"] = "torch", use_rollout: bool = False,
+                 escape_steps: int = 0, escape_tol: float = 1e-3, escape_when: Literal["stalled", "always"] = "stalled",
                  seed: int | None = None, reward_key: NestedKey = ("next", "reward"), action_key: NestedKey = "action") -> None:
         super().__init__(env=env, action_key=action_key)
         if planning_horizon < 1 or optim_steps < 1:
@@ -377,9 +389,14 @@ class CMAESPlanner(MPCPlannerBase):
         self.planning_horizon, self.optim_steps, self.population = planning_horizon, optim_steps, population
         self.sigma, self.tol, self.backend, self.reward_key = sigma, tol, backend, reward_key
         self.use_rollout = use_rollout or not isinstance(env, DynamicsModelEnv)
+        if escape_steps < 0 or (escape_steps and (self.use_rollout or backend != "torch")):
+            raise ValueError("CMAESPlanner: escape_steps must be >= 0 and needs the torch backend on a DynamicsModelEnv, got "
+                             f"escape_steps={escape_steps}, backend={backend!r}, rollout scoring={self.use_rollout}")
+        self.escape_steps, self.escape_tol, self.escape_when = escape_steps, escape_tol, escape_when
         self.seed = seed
         self.generator = None if seed is None else torch.Generator().manual_seed(seed)
         self._calls = 0
+        self.escapes = 0  # stalled states re-planned with the held-action search (a diagnostic)
         if self.action_spec.shape.numel() != self.action_spec.shape[-1]:
             raise ValueError(f"CMAESPlanner: expects a flat action spec [A], got {list(self.action_spec.shape)}")
         low, high = self.action_spec.space.low, self.action_spec.space.high
@@ -421,9 +438,39 @@ class CMAESPlanner(MPCPlannerBase):
                 x, _ = _cma_package_minimize(lambda c, idx: -self._returns(obs[idx], c), mean, self.sigma, low=self._low,
                                              high=self._high, population=self.population, generations=self.optim_steps,
                                              tol=self.tol, seed=seed)
+            A = n // self.planning_horizon
+            x = x[:, :A]
+            if self.escape_steps:
+                x = self._escape(obs, x)
         self._calls += 1
-        A = n // self.planning_horizon
-        return x[:, :A].reshape(*lead, A).to(self.action_spec.dtype)
+        return x.reshape(*lead, A).to(self.action_spec.dtype)
+
+    def _escape(self, obs: Tensor, action: Tensor) -> Tensor:
+        """Re-plan stalled rows with one action held for ``escape_steps`` steps (see the class docstring)."""
+        env, R = self.env, self.escape_steps
+        now = env.reward_fn(obs)[..., 0]
+        first = env.imagine(obs, action[:, None])[..., 0]  # the chosen first step's predicted reward
+        stalled = first <= now + self.escape_tol if self.escape_when == "stalled" else torch.ones_like(now, dtype=torch.bool)
+        if not bool(stalled.any()):
+            return action
+        idx = stalled.nonzero().squeeze(-1)
+        A = action.shape[-1]
+        low, high = self._low[:A], self._high[:A]
+
+        def held_return(c: Tensor) -> Tensor:  # c [b, λ, A] -> best predicted reward along the held path [b, λ]
+            o = obs[idx][:, None].expand(len(idx), c.shape[1], obs.shape[-1])
+            r = env.imagine(o, c[:, :, None].expand(*c.shape[:2], R, A))  # [b, λ, R]
+            t = torch.arange(1, R + 1, dtype=r.dtype)
+            return (r - self.escape_tol * t).max(-1).values  # the path's closest approach, sooner preferred
+
+        mean = ((low + high) / 2).expand(len(idx), A)
+        held, _ = cmaes_minimize(lambda c: -held_return(c), mean, self.sigma, low=low, high=high,
+                                 population=self.population, generations=self.optim_steps, tol=self.tol,
+                                 generator=self.generator)
+        self.escapes += len(idx)
+        action = action.clone()
+        action[idx] = held
+        return action
 
 
 def make_ik_baseline(env: EnvBase) -> TensorDictModule:

@@ -1,0 +1,278 @@
+"""MBRL for arm control (the M.Eng. thesis): a learned dynamics model + CMA-ES action search, optionally
+distilled into an actor network (MBRL+AN), compared with analytic IK.
+
+    python recipes/mbrl_arm.py [--task zoo:reach-2dof] [--model gp|nn|svr|kinematics|ik] [--planner cmaes|cem|mppi]
+        [--distill] [--noise 0.1] [--seed N] [--smoke] [--out DIR]
+    python recipes/mbrl_arm.py --study [--seeds 0 1 2] [--out DIR]    # the thesis' whole numerical study
+
+The loop, one function each: random warm-up transitions (motor babbling) → fit the model →
+plan / act / append the transition → refit every ``--refit-every`` transitions, for
+``--train-episodes`` episodes; then the final model plans on ``--eval-episodes`` fresh targets
+(the reported success rate, planning time per action and total model-fit time). ``--distill``
+then regresses an actor on the planner's choices (:mod:`robozoo.agents.distill`) and
+evaluates the actor alone. ``--model ik`` is the analytic-IK controller (no learning);
+``--model kinematics`` the ideal model (the search's own ceiling).
+
+The search: CMA-ES over one action *held* for ``--hold-steps`` steps, scored by the path's
+closest predicted approach (``CMAESPlanner(escape_steps=R, escape_when="always")``); a
+one-step greedy search (``--hold-steps 0``) stalls against the joint limits
+(docs/ARCHITECTURE.md, "MBRL").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from robozoo.agents.distill import collect_planner_dataset, distill_actor
+from robozoo.agents.dynamics import make_dynamics, random_transitions
+from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv, make_ik_baseline
+from robozoo.collectors import evaluate
+from robozoo.common import RunConfig, atomic_write, parse_config, seed_everything
+
+
+def write_text(path: Path, text: str) -> None:
+    """Atomically write a text file (a crash leaves the old file or none, never half of one)."""
+    atomic_write(path, lambda f: f.write(text.encode()))
+from robozoo.envs import make_env
+
+#: The thesis' numerical studies: task -> actuation noise levels (placing: the thesis names none; ours).
+STUDY = {
+    "zoo:reach-2dof": (0.0, 0.025, 0.05, 0.075, 0.1, 0.15, 0.2),
+    "zoo:place-2d": (0.0, 0.1, 0.2),
+    "zoo:reach-3dof": (0.0, 0.05, 0.1),
+    "zoo:reach-4dof": (0.0, 0.05, 0.1),
+}
+#: The study's rows: (label, --model, --distill).
+METHODS = (("IK", "ik", False), ("MBRL(GPR)", "gp", False), ("MBRL(ANN)", "nn", False), ("MBRL(SVR)", "svr", False),
+           ("MBRL(GPR)+AN", "gp", True))
+
+
+@dataclasses.dataclass(frozen=True)
+class Config(RunConfig):
+    """One MBRL run (or, with --study, the thesis' table)."""
+
+    task: str = "zoo:reach-2dof"
+    """zoo:reach-2dof | zoo:reach-3dof | zoo:reach-4dof | zoo:place-2d"""
+    model: Literal["gp", "nn", "svr", "kinematics", "ik"] = "gp"
+    """dynamics model (ik: the analytic-IK controller, no model)"""
+    planner: Literal["cmaes", "cem", "mppi"] = "cmaes"
+    """action search on the model (cem/mppi: torchrl's planners on the same model env)"""
+    distill: bool = False
+    """MBRL+AN: regress an actor on the planner's actions and evaluate the actor alone"""
+    noise: float = 0.0
+    """uniform actuation noise, a fraction of the commanded step (0-0.2)"""
+    num_envs: int = 10
+    """arms stepped (and planned for) together"""
+    warmup: int = 300
+    """random-action transitions before the first fit"""
+    train_episodes: int = 20
+    """online plan/act/append/refit episodes"""
+    refit_every: int = 200
+    """transitions between refits during the online phase"""
+    max_transitions: int = 1000
+    """the model fits on the most recent this many transitions (exact GP cost grows as N^3)"""
+    gp_iterations: int = 50
+    """Adam steps of the GP's marginal-likelihood fit"""
+    hold_steps: int | None = None
+    """R, steps the searched action is held for; None: enough to cross the widest joint range at full speed"""
+    horizon: int = 1
+    """H, action-sequence length of the search (CEM/MPPI need H >= 1 too)"""
+    optim_steps: int = 15
+    """search iterations per action (CMA-ES generations, CEM/MPPI steps)"""
+    population: int = 32
+    """candidates per iteration"""
+    eval_episodes: int = 50
+    """test targets"""
+    distill_episodes: int = 30
+    """planner episodes labelled for the actor (plus as many reset states)"""
+    distill_steps: int = 3000
+    """Adam steps of the actor regression"""
+    study: bool = False
+    """run the whole numerical study (STUDY x METHODS x --seeds) and write DIR/study.md"""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """seeds of --study"""
+    torch_threads: int = 1
+    """intra-op threads"""
+    out: str = "runs/mbrl_arm"
+
+
+#: What --smoke changes (fields left at their defaults): seconds, on the 2-DoF arm (tests/test_mbrl_recipe.py).
+SMOKE = dict(warmup=200, train_episodes=10, refit_every=400, gp_iterations=20, eval_episodes=10, distill_episodes=10,
+             distill_steps=500, optim_steps=10, population=16, seeds=(0,))
+
+
+def make_model(cfg: Config, dof: int):
+    """The dynamics model; its inputs are the joints and the action (the end effector and target follow from them)."""
+    if cfg.model == "gp":
+        return make_dynamics("gp", iterations=cfg.gp_iterations, input_dims=range(dof), seed=cfg.seed)
+    return make_dynamics(cfg.model, input_dims=range(dof), seed=cfg.seed)
+
+
+def make_planner(cfg: Config, env, model_env):
+    """CMA-ES (held-action search), or torchrl's CEM / MPPI on the same model env."""
+    if cfg.planner == "cmaes":
+        arm = env.arm
+        hold = cfg.hold_steps if cfg.hold_steps is not None else math.ceil(max(arm.high - arm.low) / env.max_delta)
+        return CMAESPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps, population=cfg.population,
+                            escape_steps=hold, escape_when="always", seed=cfg.seed)
+    from torchrl.modules.planners import CEMPlanner, MPPIPlanner
+
+    top_k = max(2, cfg.population // 8)
+    if cfg.planner == "cem":
+        return CEMPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
+                          num_candidates=cfg.population, top_k=top_k)
+    from torchrl.modules import ValueOperator
+    from torchrl.objectives.value import TDLambdaEstimator
+
+    zero = torch.nn.Linear(env.observation_spec["observation"].shape[-1], 1)
+    torch.nn.init.zeros_(zero.weight)
+    torch.nn.init.zeros_(zero.bias)  # V = 0: MPPI weighs candidates by their predicted return alone
+    value = TDLambdaEstimator(gamma=1.0, lmbda=1.0, value_network=ValueOperator(zero, in_keys=["observation"]))
+    return MPPIPlanner(model_env, value, temperature=50.0, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
+                       num_candidates=cfg.population, top_k=top_k)
+
+
+class Timed:
+    """A policy wrapper that counts actions and the seconds spent choosing them."""
+
+    def __init__(self, policy) -> None:
+        self.policy, self.seconds, self.actions = policy, 0.0, 0
+
+    def __call__(self, td):
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            out = self.policy(td)
+        self.seconds += time.perf_counter() - t0
+        self.actions += int(np.prod(td.batch_size)) if td.batch_dims else 1
+        return out
+
+    @property
+    def ms_per_action(self) -> float:
+        return 1000 * self.seconds / max(self.actions, 1)
+
+
+def online_phase(cfg: Config, env, model, planner, data: TensorDict) -> tuple[TensorDict, dict]:
+    """Plan, act, append, refit every ``refit_every`` transitions, for ``train_episodes`` episodes."""
+    fit_s, fits, episodes, successes, since_fit = 0.0, 0, 0, 0, 0
+    td = env.reset()
+    while episodes < cfg.train_episodes:
+        td = planner(td)
+        td, td_next = env.step_and_maybe_reset(td)
+        data = torch.cat([data, td.select("observation", "action", ("next", "observation")).reshape(-1)])[-cfg.max_transitions:]
+        since_fit += cfg.num_envs
+        done = td.get(("next", "done")).reshape(-1)
+        episodes += int(done.sum())
+        successes += int((done & td.get(("next", "success")).reshape(-1)).sum())
+        if since_fit >= cfg.refit_every:
+            t0 = time.perf_counter()
+            model.fit(data)
+            fit_s, fits, since_fit = fit_s + time.perf_counter() - t0, fits + 1, 0
+        td = td_next
+    return data, {"refits": fits, "refit_s": fit_s, "online_episodes": episodes, "online_success_rate": successes / max(episodes, 1)}
+
+
+def run(cfg: Config) -> dict:
+    """One run: returns (and writes to ``DIR/summary.json``) success rate, fit and planning times."""
+    seed_everything(cfg.seed)
+    torch.set_num_threads(cfg.torch_threads)
+    env = make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise)
+    eval_env = make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise)
+    env.set_seed(cfg.seed)
+    eval_env.set_seed(cfg.seed + 1)
+    result: dict = {"task": cfg.task, "model": cfg.model, "planner": cfg.planner, "distill": cfg.distill,
+                    "noise": cfg.noise, "seed": cfg.seed}
+    if cfg.model == "ik":
+        policy = Timed(make_ik_baseline(env))
+        result.update(fit_s=0.0)
+    else:
+        dof = env.arm.dof
+        if cfg.model == "kinematics":
+            model = make_dynamics("kinematics", arm=env.arm, max_delta=env.max_delta)
+            data, t0 = None, time.perf_counter()
+        else:
+            data = random_transitions(env, cfg.warmup, seed=cfg.seed).select("observation", "action", ("next", "observation"))
+            model, t0 = make_model(cfg, dof), time.perf_counter()
+        model.fit(data)
+        result["fit_s"] = time.perf_counter() - t0
+        planner = make_planner(cfg, env, DynamicsModelEnv.from_env(env, model))
+        if cfg.model != "kinematics":
+            data, online = online_phase(cfg, env, model, planner, data)
+            result.update(online, fit_s=result["fit_s"] + online["refit_s"], transitions=len(data))
+        policy = Timed(planner)
+    res = evaluate(eval_env, policy, cfg.eval_episodes)
+    result.update(success_rate=res["success_rate"], length_mean=res["length_mean"], plan_ms_per_action=policy.ms_per_action)
+    if cfg.distill:
+        t0 = time.perf_counter()
+        dataset = collect_planner_dataset(env, policy.policy, cfg.distill_episodes, reset_states=cfg.distill_episodes * 10)
+        fitted = distill_actor(dataset, steps=cfg.distill_steps, seed=cfg.seed)
+        actor = Timed(fitted.actor)
+        res = evaluate(eval_env, actor, cfg.eval_episodes)
+        result.update(planner_success_rate=result["success_rate"], success_rate=res["success_rate"],
+                      length_mean=res["length_mean"], distill_s=time.perf_counter() - t0, distill_pairs=len(dataset),
+                      actor_ms_per_action=actor.ms_per_action, distill_val_mse=fitted.val_mse)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "summary.json", json.dumps(result, indent=2))
+    return result
+
+
+def study(cfg: Config) -> dict:
+    """Every task x noise x method x seed (resumable: a cell whose summary exists is read, not rerun); writes study.md."""
+    out, rows = Path(cfg.out), []
+    for task, noises in STUDY.items():
+        for noise in noises:
+            for label, model, distill in METHODS:
+                cells = []
+                for seed in cfg.seeds:
+                    run_dir = out / "study" / f"{task.split(':')[1]}_noise{noise:g}_{label}_seed{seed}"
+                    path = run_dir / "summary.json"
+                    if path.exists():
+                        cells.append(json.loads(path.read_text()))
+                        continue
+                    cell = dataclasses.replace(cfg, task=task, noise=noise, model=model, distill=distill, seed=seed,
+                                               study=False, out=str(run_dir))
+                    cells.append(run(cell))
+                    print(f"{task} noise {noise:.1%} {label} seed {seed}: {cells[-1]['success_rate']:.0%}", flush=True)
+                rates = [c["success_rate"] for c in cells]
+                rows.append({"task": task, "noise": noise, "method": label, "success_mean": float(np.mean(rates)),
+                             "success_per_seed": rates, "episodes_per_seed": cfg.eval_episodes,
+                             "fit_s": float(np.mean([c["fit_s"] + c.get("distill_s", 0.0) for c in cells])),
+                             "ms_per_action": float(np.mean([c.get("actor_ms_per_action", c["plan_ms_per_action"]) for c in cells]))})
+    lines = [f"success rate over {cfg.eval_episodes} test targets x {len(cfg.seeds)} seeds (mean; per seed); model "
+             "training time (s, incl. distillation); time per action (ms, planner or actor, per arm of a batch of "
+             f"{cfg.num_envs})", "", "| task | noise | method | success | per seed | train (s) | ms / action |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['task']} | {r['noise']:.1%} | {r['method']} | {r['success_mean']:.0%} | "
+                     f"{', '.join(f'{x:.0%}' for x in r['success_per_seed'])} | {r['fit_s']:.1f} | {r['ms_per_action']:.1f} |")
+    write_text(out / "study.md", "\n".join(lines) + "\n")
+    write_text(out / "study.json", json.dumps(rows, indent=2))
+    print("\n".join(lines))
+    return {"rows": rows, "table": str(out / "study.md")}
+
+
+def main(cfg: Config) -> dict:
+    if cfg.smoke:
+        default = Config()
+        cfg = dataclasses.replace(cfg, **{k: v for k, v in SMOKE.items() if getattr(cfg, k) == getattr(default, k)})
+    if not 0.0 <= cfg.noise <= 0.2:
+        raise ValueError(f"--noise must be in [0, 0.2] (a fraction of the commanded step), got {cfg.noise}")
+    if cfg.study:
+        return study(cfg)
+    result = run(cfg)
+    print(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main(parse_config(Config, sys.argv[1:]))
