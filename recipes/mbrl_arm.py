@@ -115,6 +115,8 @@ def make_model(cfg: Config, dof: int):
     """The dynamics model; its inputs are the joints and the action (the end effector and target follow from them)."""
     if cfg.model == "gp":
         return make_dynamics("gp", iterations=cfg.gp_iterations, input_dims=range(dof), seed=cfg.seed)
+    if cfg.model == "svr":  # deterministic: scikit-learn's SVR has no random state
+        return make_dynamics("svr", input_dims=range(dof))
     return make_dynamics(cfg.model, input_dims=range(dof), seed=cfg.seed)
 
 

@@ -54,3 +54,11 @@ def test_bad_noise_is_a_clear_error(tmp_path):
 
     with pytest.raises(ValueError, match="noise"):
         mbrl_arm.main(mbrl_arm.Config(out=str(tmp_path), noise=0.5))
+
+
+@pytest.mark.parametrize("model", ["nn", "svr"])
+def test_every_learned_model_builds_in_the_recipe(model):
+    import mbrl_arm
+
+    m = mbrl_arm.make_model(mbrl_arm.Config(model=model), dof=2)
+    assert m.name == model and m.input_dims == [0, 1]
