@@ -8,12 +8,13 @@
   learning_curve.png).
 """
 
-from .config import RunConfig, config_to_dict, parse_config, parse_env_options, seed_everything, to_jsonable
+from .config import RunConfig, apply_smoke, config_to_dict, parse_config, parse_env_options, seed_everything, to_jsonable
 from .run import NAMESPACES, RunOutputs, atomic_write
 
 __all__ = [
     "RunConfig",
     "parse_config",
+    "apply_smoke",
     "parse_env_options",
     "config_to_dict",
     "to_jsonable",

@@ -90,6 +90,19 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None) -> T:
     return tyro.cli(cls, args=None if argv is None else list(argv), use_underscores=False)
 
 
+def apply_smoke(cfg: T, smoke: dict[str, Any]) -> T:
+    """``cfg`` with a recipe's ``--smoke`` budget, when ``cfg.smoke`` is set, except where a flag was given.
+
+    A field still at its default takes the smoke value; a field the user set keeps theirs (a
+    flag given with its default value cannot be told apart from one left unset, so it is
+    overridden too).
+    """
+    if not cfg.smoke:
+        return cfg
+    default = type(cfg)()
+    return dataclasses.replace(cfg, **{k: v for k, v in smoke.items() if getattr(cfg, k) == getattr(default, k)})
+
+
 def parse_env_options(text: str) -> dict[str, Any]:
     """``"actions=continuous,max_steps=200"`` -> ``{"actions": "continuous", "max_steps": 200}`` (a recipe's ``--env-options``).
 

@@ -32,7 +32,7 @@ import torch
 from robozoo.agents import ADQNLoss, DiscreteBCLoss, Updater, make_dqn_policy, make_qnet, pretrain
 from robozoo.agents.trainer import Trainer
 from robozoo.collectors import observation_stats, prior_demos
-from robozoo.common import RunConfig, RunOutputs, parse_config, seed_everything
+from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
 from robozoo.replay import episodes_to_transitions
 from robozoo.replay.prioritized import make_prioritized_buffer
@@ -157,9 +157,7 @@ def priority_hook(buffer):
 
 def main(cfg: Config) -> dict:
     """Pre-train, then train online; returns the summary (also in ``DIR/summary.json``)."""
-    if cfg.smoke:
-        default = Config()
-        cfg = dataclasses.replace(cfg, **{k: v for k, v in SMOKE.items() if getattr(cfg, k) == getattr(default, k)})
+    cfg = apply_smoke(cfg, SMOKE)  # the smoke budget, except where a flag was given explicitly
     if cfg.bc and cfg.demos == "0":
         raise ValueError("--bc (behaviour cloning) needs demonstrations: give --demos N or --demos PATH")
     seed_everything(cfg.seed)

@@ -34,7 +34,7 @@ from robozoo.agents import EnsembleCritic, Updater
 from robozoo.agents.ddpg import DDPGLoss, make_ddpg_actor, make_ddpg_exploration
 from robozoo.agents.trainer import Trainer
 from robozoo.collectors import observation_stats, prior_demos
-from robozoo.common import RunConfig, RunOutputs, parse_config, parse_env_options, seed_everything
+from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, parse_env_options, seed_everything
 from robozoo.envs import make_env
 from robozoo.replay import make_offline_buffer
 from robozoo.replay.mixing import SymmetricSampler, make_online_buffer
@@ -123,9 +123,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
 
 def main(cfg: Config) -> dict:
     """Train; returns the summary (also in ``DIR/summary.json``)."""
-    if cfg.smoke:
-        default = Config()
-        cfg = dataclasses.replace(cfg, **{k: v for k, v in SMOKE.items() if getattr(cfg, k) == getattr(default, k)})
+    cfg = apply_smoke(cfg, SMOKE)  # the smoke budget, except where a flag was given explicitly
     if cfg.lambda_bc > 0 and cfg.demos == "0":
         raise ValueError("--lambda-bc > 0 clones demonstrations: give --demos N or --demos PATH as well")
     seed_everything(cfg.seed)

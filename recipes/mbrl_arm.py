@@ -37,7 +37,7 @@ from robozoo.agents.distill import collect_planner_dataset, distill_actor
 from robozoo.agents.dynamics import make_dynamics, random_transitions
 from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv, make_ik_baseline
 from robozoo.collectors import evaluate
-from robozoo.common import RunConfig, atomic_write, parse_config, seed_everything
+from robozoo.common import RunConfig, apply_smoke, atomic_write, parse_config, seed_everything
 
 
 def write_text(path: Path, text: str) -> None:
@@ -264,9 +264,7 @@ def study(cfg: Config) -> dict:
 
 
 def main(cfg: Config) -> dict:
-    if cfg.smoke:
-        default = Config()
-        cfg = dataclasses.replace(cfg, **{k: v for k, v in SMOKE.items() if getattr(cfg, k) == getattr(default, k)})
+    cfg = apply_smoke(cfg, SMOKE)  # the smoke budget, except where a flag was given explicitly
     if not 0.0 <= cfg.noise <= 0.2:
         raise ValueError(f"--noise must be in [0, 0.2] (a fraction of the commanded step), got {cfg.noise}")
     if cfg.study:

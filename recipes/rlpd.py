@@ -29,7 +29,7 @@ import torch
 from robozoo.agents import EnsembleCritic, RLPDLoss, Updater, make_actor, tune_malloc
 from robozoo.agents.trainer import Trainer
 from robozoo.collectors import observation_stats, prior_demos
-from robozoo.common import RunConfig, RunOutputs, parse_config, seed_everything
+from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
 from robozoo.replay import make_offline_buffer
 from robozoo.replay.mixing import SymmetricSampler, make_online_buffer, seed_online_buffer
@@ -154,9 +154,7 @@ def make_sampler(cfg: Config, offline, online):
 
 def main(cfg: Config) -> dict:
     """Train; returns the summary (also in ``DIR/summary.json``)."""
-    if cfg.smoke:  # the smoke budget, except where a flag was given explicitly
-        default = Config()
-        cfg = dataclasses.replace(cfg, **{k: v for k, v in SMOKE.items() if getattr(cfg, k) == getattr(default, k)})
+    cfg = apply_smoke(cfg, SMOKE)  # the smoke budget, except where a flag was given explicitly
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
     tune_malloc()
