@@ -85,6 +85,24 @@ def fit_scaling(sizes: list[int], iterations: int, seed: int) -> dict:
     return out
 
 
+def plot_fit_scaling(table: dict, path: str) -> None:
+    """GP fit seconds (and seconds per Adam step) vs transitions, log-log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = sorted(int(k) for k in table if k.isdigit())
+    per_step = [table[str(n)]["s_per_iteration_cpu"] for n in sizes]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.loglog(sizes, per_step, "o-", label="CPU s per Adam step (exact MLL)")
+    ax.loglog(sizes, [per_step[0] * (n / sizes[0]) ** 3 for n in sizes], "--", color="gray", label="∝ N³")
+    ax.set(xlabel="transitions N", ylabel="seconds", title=f"GP fit time ({table['iterations']} Adam steps per fit)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--transitions", type=int, default=1000)
@@ -95,6 +113,8 @@ def main(argv=None) -> dict:
                    help="Adam steps per fit in the fit-vs-size table (default: --gp-iterations)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    p.add_argument("--plot", default=None, help="write the GP fit-time-vs-size curve to this PNG")
+    p.add_argument("--skip-planning", action="store_true", help="only the fit-vs-size table (and --plot)")
     args = p.parse_args(argv)
     if args.quick:
         args.transitions, args.gp_iterations, args.calls, args.sizes = 200, 10, 3, [100, 200]
@@ -102,9 +122,12 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     results = {"torch_threads": 1, "planning": {}, "gp_fit_vs_size": {}}
-    for name in ("reach-2dof", "reach-4dof"):
+    for name in () if args.skip_planning else ("reach-2dof", "reach-4dof"):
         results["planning"][name] = planning(name, args.transitions, args.gp_iterations, args.calls, args.seed)
     results["gp_fit_vs_size"] = {"iterations": scaling_iterations, **fit_scaling(args.sizes, scaling_iterations, args.seed)}
+    if args.plot:
+        plot_fit_scaling(results["gp_fit_vs_size"], args.plot)
+        results["plot"] = args.plot
     results["load_average"] = os.getloadavg()[0]
     results["wall_s"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(results, indent=1))
