@@ -65,6 +65,8 @@ class Config(RunConfig):
     """width of the actor's and critic's two hidden layers"""
     layernorm: bool = False
     """LayerNorm in the critic (off: the paper's plain MLP)"""
+    critics: int = 1
+    """critic ensemble size; 2 gives TD3's clipped double-Q target min(Q'_1, Q'_2) (Fujimoto et al. 2018)"""
     obs_norm: bool = True
     """standardise observations with the mean/std of 1,000 random-policy env steps"""
     reward_scale: float | None = None
@@ -113,7 +115,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
     obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     actor = make_ddpg_actor(obs_dim, env.action_spec, hidden=(cfg.hidden, cfg.hidden), obs_stats=obs_stats)
     policy = make_ddpg_exploration(actor, env.action_spec, noise=cfg.noise, sigma=cfg.sigma)
-    critic = EnsembleCritic(obs_dim, act_dim, num_qs=1, hidden=cfg.hidden, depth=2, layernorm=cfg.layernorm,
+    critic = EnsembleCritic(obs_dim, act_dim, num_qs=cfg.critics, hidden=cfg.hidden, depth=2, layernorm=cfg.layernorm,
                             obs_stats=obs_stats)
     reward_scale = cfg.reward_scale if cfg.reward_scale is not None else (0.01 if cfg.env == Config.env else 1.0)
     loss = DDPGLoss(actor, critic, gamma=cfg.gamma, lambda_bc=cfg.lambda_bc, q_filter=cfg.q_filter,
