@@ -7,12 +7,12 @@ subprocess per run, resumable; arguments after ``--`` go to every run).
 
 Variants (the ADQN paper's future work, with Nair et al. 2018's demo terms):
 
-=============  =================================================================
-``ddpg``       no demos
-``ddpg_demos`` ``--demos 50``: symmetric 50/50 demo/agent batches
-``ddpg_bc``    ``--demos 50 --lambda-bc 1``: the same, plus Q-filtered BC
+====================  ==========================================================
+``ddpg``              no demos
+``ddpg_demos``        ``--demos 50``: symmetric 50/50 demo/agent batches
+``ddpg_bc``           ``--demos 50 --lambda-bc 1``: the same, plus Q-filtered BC
 ``ddpg_bc_nofilter``  the same BC term on every demo row (``--no-q-filter``)
-=============  =================================================================
+====================  ==========================================================
 
 Tasks: ``kinova`` (continuous ``zoo:kinova-reach``, judged by success rate) and ``reacher``
 (``dmc:reacher-easy``, 100 steps with action repeat 2, judged by return: a random policy
