@@ -37,7 +37,7 @@ from robozoo.agents.distill import collect_planner_dataset, distill_actor
 from robozoo.agents.dynamics import make_dynamics, random_transitions
 from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv, make_ik_baseline
 from robozoo.collectors import evaluate
-from robozoo.common import RunConfig, apply_smoke, atomic_write, parse_config, seed_everything
+from robozoo.common import RunConfig, apply_smoke, atomic_write, config_to_dict, parse_config, seed_everything
 
 
 def write_text(path: Path, text: str) -> None:
@@ -165,13 +165,14 @@ class Timed:
 
 def online_phase(cfg: Config, env, model, planner, data: TensorDict) -> tuple[TensorDict, dict]:
     """Plan, act, append, refit every ``refit_every`` transitions, for ``train_episodes`` episodes."""
-    fit_s, fits, episodes, successes, since_fit = 0.0, 0, 0, 0, 0
+    fit_s, fits, episodes, successes, since_fit, steps = 0.0, 0, 0, 0, 0, 0
     td = env.reset()
     while episodes < cfg.train_episodes:
         td = planner(td)
         td, td_next = env.step_and_maybe_reset(td)
         data = torch.cat([data, td.select("observation", "action", ("next", "observation")).reshape(-1)])[-cfg.max_transitions:]
         since_fit += cfg.num_envs
+        steps += cfg.num_envs
         done = td.get(("next", "done")).reshape(-1)
         episodes += int(done.sum())
         successes += int((done & td.get(("next", "success")).reshape(-1)).sum())
@@ -180,11 +181,13 @@ def online_phase(cfg: Config, env, model, planner, data: TensorDict) -> tuple[Te
             model.fit(data)
             fit_s, fits, since_fit = fit_s + time.perf_counter() - t0, fits + 1, 0
         td = td_next
-    return data, {"refits": fits, "refit_s": fit_s, "online_episodes": episodes, "online_success_rate": successes / max(episodes, 1)}
+    return data, {"refits": fits, "refit_s": fit_s, "online_episodes": episodes, "online_env_steps": steps,
+                  "online_success_rate": successes / max(episodes, 1)}
 
 
 def run(cfg: Config) -> dict:
     """One run: returns (and writes to ``DIR/summary.json``) success rate, fit and planning times."""
+    t_start = time.perf_counter()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
     env = make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise)
@@ -212,7 +215,9 @@ def run(cfg: Config) -> dict:
             result.update(online, fit_s=result["fit_s"] + online["refit_s"], transitions=len(data))
         policy = Timed(planner)
     res = evaluate(eval_env, policy, cfg.eval_episodes)
-    result.update(success_rate=res["success_rate"], length_mean=res["length_mean"], plan_ms_per_action=policy.ms_per_action)
+    result.update(success_rate=res["success_rate"], return_mean=res["return_mean"], length_mean=res["length_mean"],
+                  plan_ms_per_action=policy.ms_per_action,
+                  env_steps=(0 if cfg.model in ("ik", "kinematics") else cfg.warmup) + result.get("online_env_steps", 0))
     if cfg.distill:
         t0 = time.perf_counter()
         dataset = collect_planner_dataset(env, policy.policy, cfg.distill_episodes, reset_states=cfg.distill_episodes * 10)
@@ -222,6 +227,7 @@ def run(cfg: Config) -> dict:
         result.update(planner_success_rate=result["success_rate"], success_rate=res["success_rate"],
                       length_mean=res["length_mean"], distill_s=time.perf_counter() - t0, distill_pairs=len(dataset),
                       actor_ms_per_action=actor.ms_per_action, distill_val_mse=fitted.val_mse)
+    result.update(wall_s=time.perf_counter() - t_start, config=config_to_dict(cfg))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "summary.json", json.dumps(result, indent=2))

@@ -19,6 +19,7 @@ def test_smoke_gp_mbrl_reaches_targets_on_the_2dof_arm(tmp_path):
     # a uniform random policy reaches 1-2 % of these targets within 50 steps; the GP + CMA-ES loop nearly all
     assert s["model"] == "gp" and s["transitions"] > 200 and s["success_rate"] >= 0.8, s
     assert s["plan_ms_per_action"] > 0 and s["fit_s"] > 0
+    assert {"return_mean", "env_steps", "wall_s", "config"} <= set(s) and s["env_steps"] >= 200
 
 
 def test_study_writes_the_table_and_reuses_finished_cells(tmp_path, monkeypatch):
