@@ -57,7 +57,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
 from torchrl.objectives import LossModule
 
-from .batch import TRANSITIONS_HINT, read_key
+from .batch import TRANSITIONS_HINT, check_finite, read_key
 from .networks import EnsembleCritic, ObservationNormalizer
 
 __all__ = ["make_ddpg_actor", "make_ddpg_exploration", "DDPGLoss"]
@@ -273,13 +273,7 @@ class DDPGLoss(LossModule):
         return actor(TensorDict({self._actor_in_key: observation}, observation.shape[:-1])).get("action")
 
     def _check_finite(self, loss: Tensor, td: TensorDictBase, name: str) -> None:
-        if bool(torch.isfinite(loss)):
-            return
-        bad = [str(k) for k, v in td.items(True, True) if isinstance(v, Tensor) and v.is_floating_point()
-               and not bool(torch.isfinite(v).all())]
-        where = (f"the batch has non-finite values in {bad}" if bad else
-                 "the batch is finite, so the networks are not (diverged? lower the learning rates)")
-        raise ValueError(f"DDPGLoss: {name} is {loss.item()}; {where}")
+        check_finite(loss, td, who="DDPGLoss", what=name)
 
     # -- the losses --------------------------------------------------------------------------------
     def td_target(self, td: TensorDictBase) -> Tensor:

@@ -74,7 +74,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueModule
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from .batch import read_key
+from .batch import check_finite, read_key
 from .networks import ObservationNormalizer
 
 __all__ = ["make_qnet", "GreedyQValueModule", "AnnealedEGreedyModule", "make_dqn_policy", "large_margin_loss",
@@ -269,13 +269,7 @@ class _DiscreteLossBase(LossModule):
         return flag.reshape(B).bool()
 
     def _check_finite(self, loss: Tensor, td: TensorDictBase) -> None:
-        if bool(torch.isfinite(loss)):
-            return
-        bad = [str(k) for k, v in td.items(True, True) if isinstance(v, Tensor) and v.is_floating_point()
-               and not bool(torch.isfinite(v).all())]
-        where = (f"the batch has non-finite values in {bad}" if bad else
-                 "the batch is finite, so the Q-network's parameters or outputs are not (diverged? lower the lr)")
-        raise ValueError(f"{type(self).__name__}: the loss is {loss.item()}; {where}")
+        check_finite(loss, td, who=type(self).__name__, networks="the Q-network's parameters or outputs")
 
 
 class ADQNLoss(_DiscreteLossBase):
