@@ -60,7 +60,8 @@ def test_collect_demos_only_success_and_failure_message():
     for d in demos:
         assert torch.equal(d["next", "observation"][:-1], d["observation"][1:])
     with pytest.raises(RuntimeError, match=r"kept 0/3 demos after 12 episodes.*success rate 0%"):
-        collect_demos(make_env("zoo:reach-2dof", max_steps=2), lambda td: td.set("action", torch.zeros(2)), 3)
+        # tolerance 1 µm: a start that happens to lie on its target (seen once: 1 success in 12) cannot pass
+        collect_demos(make_env("zoo:reach-2dof", max_steps=2, tolerance=1e-6), lambda td: td.set("action", torch.zeros(2)), 3)
 
 
 def test_unknown_expert_lists_available():
