@@ -99,7 +99,8 @@ def planner_labels(planner: Callable[[TensorDictBase], TensorDictBase], observat
 
 
 def collect_planner_dataset(env: EnvBase, planner: Callable[[TensorDictBase], TensorDictBase], episodes: int, *,
-                            reset_states: int = 0, max_env_steps: int | None = 1_000_000) -> TensorDict:
+                            reset_states: int = 0, max_env_steps: int | None = 1_000_000,
+                            acting: Callable[[TensorDictBase], TensorDictBase] | None = None) -> TensorDict:
     """``(observation, action)`` pairs from the planner acting in ``env``, plus ``reset_states`` labelled resets.
 
     Args:
@@ -108,13 +109,16 @@ def collect_planner_dataset(env: EnvBase, planner: Callable[[TensorDictBase], Te
         episodes: planner episodes to run (:func:`robozoo.collectors.run_episodes`).
         reset_states: additionally label this many states drawn by ``env.reset()`` (the start
             distribution covers the state space, which on-policy data only visits near its path).
+        acting: the policy that runs the episodes, if not ``planner`` itself (e.g. a
+            :class:`~robozoo.agents.planners.HeldActionPolicy` around it: its actions are the
+            planner's plans, acted on for several steps); the reset states are labelled by ``planner``.
 
     Returns:
         batch ``[N]`` with ``observation [N, D]`` and ``action [N, A]``.
     """
     from ..collectors.rollout import run_episodes
 
-    steps = [ep.steps.select("observation", "action") for ep in run_episodes(env, planner, episodes, keep_steps=True,
+    steps = [ep.steps.select("observation", "action") for ep in run_episodes(env, acting or planner, episodes, keep_steps=True,
                                                                               max_env_steps=max_env_steps)]
     data = torch.cat(steps) if steps else None
     if reset_states > 0:

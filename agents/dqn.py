@@ -2,10 +2,9 @@
 
 ADQN (Q-learning + ANN from demonstrations, Kinova Gen3 study, 2025) is DQN pre-trained
 offline on demos, then trained online on TD + a large-margin loss on demo samples, the
-demos kept in replay. Its loss is DQfD's (Hester et al. 2018, Sec. 3) without the n-step
-term by default::
+demos kept in replay. Its loss is DQfD's (Hester et al. 2018, Sec. 3)::
 
-    J(Q) = J_DQ(Q) + λ J_E(Q) + λ_L2 J_L2(Q)
+    J(Q) = J_DQ(Q) + λ_1 J_n(Q) + λ J_E(Q) + λ_L2 J_L2(Q)
 
 - ``J_DQ``: the double-DQN TD loss (van Hasselt et al. 2016): the online network picks the
   next action, the target network evaluates it,
@@ -15,6 +14,11 @@ term by default::
 - ``J_E``: the large-margin loss on demo rows only (:func:`large_margin_loss`),
   ``max_a [Q(s, a) + l(a_E, a)] − Q(s, a_E)`` with ``l = 0`` for ``a = a_E`` and
   ``margin`` (0.8, DQfD) otherwise, masked by the batch's ``is_demo`` flag.
+- ``J_n``: the same TD error against DQfD's n-step target
+  ``y_n = c R^(n) + γ^k (1 − d_k) Q'(s_{t+k}, argmax_a Q(s_{t+k}, a))`` from the batch's
+  ``nstep`` entries (:mod:`robozoo.replay.nstep`: ``k = n`` = 10 in DQfD, fewer at the
+  episode's end), weighted by ``lambda_nstep`` (λ_1; 0, the default, leaves it out). It
+  carries the goal reward back ``n`` steps per target copy instead of one.
 - ``J_L2``: L2 regularisation of the online network, written as the explicit term
   ``(λ_L2 / 2) Σ θ²`` (DQfD: λ_L2 = 1e-5). Its gradient ``λ_L2 θ`` is exactly what
   ``torch.optim.Adam(weight_decay=λ_L2)`` adds, but the shared
@@ -32,7 +36,7 @@ the caller passes it to ``buffer.update_priority(index, td_error)`` (DQfD adds �
 demo rows, on the sampler side). The shared Updater only reports scalars, so with it a
 prioritised sampler updates the previous batch's priorities when it is called for the next.
 
-n-step returns: if the batch carries torchrl's ``steps_to_next_obs`` (written by
+torchrl's n-step windows: if the batch carries torchrl's ``steps_to_next_obs`` (written by
 ``torchrl.envs.MultiStepTransform`` on a replay buffer, with the summed discounted reward
 under ``next/reward`` and the window's last ``next/observation``), the bootstrap is
 discounted by ``γ^k`` per sample. The loss takes ``next/terminated`` as "the window ended in
@@ -288,6 +292,8 @@ class ADQNLoss(_DiscreteLossBase):
             only separates the demo action when Q's scale is a few units (DQN clips rewards to
             ±1; the Kinova task's +100/−10/−1 needs 0.01 to get there).
         lambda_l2: ``λ_L2`` of ``(λ_L2/2) Σ θ²`` over the online network (DQfD: 1e-5; 0 turns it off).
+        lambda_nstep: ``λ_1``, weight of DQfD's n-step TD term ``J_n`` against the ``nstep``
+            targets of :mod:`robozoo.replay.nstep` (DQfD: 1.0 with n = 10); 0 (default) leaves it out.
         loss_function: the TD error's loss, ``"l2"`` (``δ²``) or ``"smooth_l1"`` (Huber, DQN's
             error clipping), as torchrl's ``distance_loss``.
         check_finite: raise a ValueError naming the non-finite batch entries when the loss is
@@ -306,7 +312,7 @@ class ADQNLoss(_DiscreteLossBase):
     ...     "next": {"observation": torch.randn(4, 3), "reward": torch.ones(4, 1), "terminated": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
     >>> out = loss.critic_loss(batch)
     >>> out["loss_critic"].shape, out["td_error"].shape, sorted(k for k in out.keys() if k.endswith("_loss"))
-    (torch.Size([]), torch.Size([4]), ['l2_loss', 'margin_loss', 'td_loss'])
+    (torch.Size([]), torch.Size([4]), ['l2_loss', 'margin_loss', 'nstep_loss', 'td_loss'])
     """
 
     @dataclass
@@ -337,38 +343,52 @@ class ADQNLoss(_DiscreteLossBase):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    out_keys = ["loss_critic", "td_loss", "margin_loss", "l2_loss", "q_mean", "target_mean", "demo_fraction", "td_error"]
+    out_keys = ["loss_critic", "td_loss", "nstep_loss", "margin_loss", "l2_loss", "q_mean", "target_mean", "demo_fraction", "td_error"]
 
     def __init__(self, value_network: nn.Module, *, gamma: float = 0.99, double_dqn: bool = True,
-                 lambda_margin: float = 1.0, margin: float = 0.8, lambda_l2: float = 1e-5,
+                 lambda_margin: float = 1.0, margin: float = 0.8, lambda_l2: float = 1e-5, lambda_nstep: float = 0.0,
                  reward_scale: float = 1.0, loss_function: str = "l2", check_finite: bool = True) -> None:
         super().__init__()
         if isinstance(value_network, TensorDictModuleBase):
             raise TypeError("ADQNLoss: pass the plain Q-network (an nn.Module [B, |S|] -> [B, |A|], e.g. make_qnet), "
                             "not the TensorDict policy built around it")
-        if not 0.0 <= gamma <= 1.0 or lambda_margin < 0 or margin < 0 or lambda_l2 < 0:
-            raise ValueError(f"ADQNLoss: need 0 <= gamma <= 1 and lambda_margin, margin, lambda_l2 >= 0, got gamma={gamma}, "
-                             f"lambda_margin={lambda_margin}, margin={margin}, lambda_l2={lambda_l2}")
+        if not 0.0 <= gamma <= 1.0 or min(lambda_margin, margin, lambda_l2, lambda_nstep) < 0:
+            raise ValueError(f"ADQNLoss: need 0 <= gamma <= 1 and lambda_margin, margin, lambda_l2, lambda_nstep >= 0, "
+                             f"got gamma={gamma}, lambda_margin={lambda_margin}, margin={margin}, lambda_l2={lambda_l2}, "
+                             f"lambda_nstep={lambda_nstep}")
         if loss_function not in ("l2", "smooth_l1"):
             raise ValueError(f"ADQNLoss: loss_function must be 'l2' or 'smooth_l1', got {loss_function!r}")
         self.value_network = value_network
         self.target_value_network = deepcopy(value_network).requires_grad_(False)
         self.gamma, self.double_dqn, self.loss_function = float(gamma), double_dqn, loss_function
         self.lambda_margin, self.margin, self.lambda_l2 = float(lambda_margin), float(margin), float(lambda_l2)
+        self.lambda_nstep = float(lambda_nstep)
         self.check_finite, self.reward_scale = check_finite, float(reward_scale)
 
     def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
         """``(target, online)`` Q-networks, soft-updated by the Updater after every critic step."""
         return [(self.target_value_network, self.value_network)]
 
-    def td_target(self, td: TensorDictBase) -> Tensor:
-        """``y = r + γ^k (1 − d) Q'(s', argmax_a Q(s', a))`` ``[B]`` (no gradient; ``k = 1`` without n-step keys)."""
+    def td_target(self, td: TensorDictBase, *, nstep: bool = False) -> Tensor:
+        """``y = c r + γ^k (1 − d) Q'(s', argmax_a Q(s', a))`` ``[B]`` (no gradient).
+
+        One-step (``k = 1``, or ``steps_to_next_obs`` where the batch has it) from the ``next``
+        entries; ``nstep=True``: DQfD's n-step target from the ``nstep`` entries
+        (:mod:`robozoo.replay.nstep`), ``y_n = c R^(n) + γ^k (1 − d_k) Q'(s_{t+k}, ·)``.
+        """
         k = self.tensor_keys
         B = td.batch_size[0]
-        reward = self._read(td, ("next", k.reward), (B, 1)).reshape(B)
-        not_done = ~self._read(td, ("next", k.terminated), (B, 1)).reshape(B).bool()
-        next_obs = self._read(td, ("next", k.observation))
-        steps = td.get(k.steps_to_next_obs, None)
+        if nstep:
+            hint = "the n-step term needs replay.nstep's entries (write them with add_nstep/NStepWriter, or lambda_nstep=0)"
+            reward = self._read(td, ("nstep", k.reward), (B, 1), hint=hint).reshape(B)
+            not_done = ~self._read(td, ("nstep", k.terminated), (B, 1), hint=hint).reshape(B).bool()
+            next_obs = self._read(td, ("nstep", k.observation), hint=hint)
+            steps = self._read(td, ("nstep", "steps"), (B, 1), hint=hint)
+        else:
+            reward = self._read(td, ("next", k.reward), (B, 1)).reshape(B)
+            not_done = ~self._read(td, ("next", k.terminated), (B, 1)).reshape(B).bool()
+            next_obs = self._read(td, ("next", k.observation))
+            steps = td.get(k.steps_to_next_obs, None)
         discount = self.gamma if steps is None else self.gamma ** steps.reshape(B).to(reward.dtype)
         with torch.no_grad():
             q_next_target = self._q_values(self.target_value_network, next_obs)  # Q'(s', ·)
@@ -378,6 +398,11 @@ class ADQNLoss(_DiscreteLossBase):
             else:
                 next_v = q_next_target.max(-1).values  # max_a Q'(s', a) (Mnih et al. 2015)
             return self.reward_scale * reward + discount * not_done * next_v  # y = c·r + γ^k (1 − d) Q'(s', a*)
+
+    @staticmethod
+    def _weighted(per_sample: Tensor, weight: Tensor | None) -> Tensor:
+        """``mean_b w_b ℓ_b`` (Schaul et al. 2016; no normalisation by Σ w), or the plain mean without weights."""
+        return per_sample.mean() if weight is None else (weight * per_sample).mean()
 
     def l2_loss(self) -> Tensor:
         """``(λ_L2 / 2) Σ θ²`` over the online network (gradient ``λ_L2 θ``, = Adam's ``weight_decay``)."""
@@ -399,14 +424,18 @@ class ADQNLoss(_DiscreteLossBase):
         a = self._action_index(td, q_all.shape[-1])
         q = q_all.gather(-1, a.unsqueeze(-1)).squeeze(-1)  # Q(s, a)
         y = self.td_target(td)
-        per_sample = distance_loss(q, y, self.loss_function)  # ℓ(δ), δ = Q(s, a) − y
         weight = td.get(k.priority_weight, None)
         if weight is not None:
             if weight.numel() != B:
                 raise ValueError(f"ADQNLoss: {k.priority_weight!r} must be [B] = [{B}], got {list(weight.shape)}")
-            per_sample = weight.reshape(B).to(per_sample.dtype) * per_sample  # w_b ℓ(δ_b) (Schaul et al. 2016)
-        td_loss = per_sample.mean()
+            weight = weight.reshape(B).to(q.dtype)
+        td_loss = self._weighted(distance_loss(q, y, self.loss_function), weight)  # J_DQ = mean_b w_b ℓ(Q(s, a) − y)
         loss = td_loss
+        nstep_loss = torch.zeros((), dtype=q.dtype)
+        if self.lambda_nstep > 0:  # DQfD's λ_1 J_n: the same error against the n-step target y_n
+            nstep_loss = self.lambda_nstep * self._weighted(distance_loss(q, self.td_target(td, nstep=True),
+                                                                          self.loss_function), weight)
+            loss = loss + nstep_loss
         margin_loss = torch.zeros((), dtype=q.dtype)
         demo_fraction = torch.zeros((), dtype=q.dtype)
         if self.lambda_margin > 0:
@@ -421,7 +450,8 @@ class ADQNLoss(_DiscreteLossBase):
             self._check_finite(loss, td)
         td_error = (q - y).detach().abs()
         td.set(k.priority, td_error)
-        return TensorDict({"loss_critic": loss, "td_loss": td_loss.detach(), "margin_loss": margin_loss.detach(),
+        return TensorDict({"loss_critic": loss, "td_loss": td_loss.detach(), "nstep_loss": nstep_loss.detach(),
+                           "margin_loss": margin_loss.detach(),
                            "l2_loss": l2.detach(), "q_mean": q.detach().mean(), "target_mean": y.mean(),
                            "demo_fraction": demo_fraction, "td_error": td_error}, [])
 

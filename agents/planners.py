@@ -47,6 +47,7 @@ from torchrl.modules.planners.common import _mask_post_done_reward, _planning_do
 from .dynamics import DynamicsModel
 
 __all__ = [
+    "HeldActionPolicy",
     "ArmReward",
     "arm_observation_slices",
     "DynamicsModelEnv",
@@ -428,8 +429,12 @@ class CMAESPlanner(MPCPlannerBase):
         B = obs.shape[0]
         n = self._low.numel()
         mean = ((self._low + self._high) / 2).expand(B, n)
+        A = n // self.planning_horizon
+        self.last_hold = torch.ones(B, dtype=torch.int64)  # steps the returned action is meant for (held search: its closest approach)
         with torch.no_grad():
-            if self.backend == "torch":
+            if self.escape_steps and self.escape_when == "always":  # the one-step search's answer would be discarded
+                x = self._escape(obs, mean[:, :A], stalled=torch.ones(B, dtype=torch.bool))
+            elif self.backend == "torch":
                 x, _ = cmaes_minimize(lambda c: -self._returns(obs, c), mean, self.sigma, low=self._low, high=self._high,
                                       population=self.population, generations=self.optim_steps, tol=self.tol,
                                       generator=self.generator)
@@ -438,39 +443,90 @@ class CMAESPlanner(MPCPlannerBase):
                 x, _ = _cma_package_minimize(lambda c, idx: -self._returns(obs[idx], c), mean, self.sigma, low=self._low,
                                              high=self._high, population=self.population, generations=self.optim_steps,
                                              tol=self.tol, seed=seed)
-            A = n // self.planning_horizon
-            x = x[:, :A]
-            if self.escape_steps:
+            if x.shape[-1] != A:
+                x = x[:, :A]
+            if self.escape_steps and self.escape_when == "stalled":
                 x = self._escape(obs, x)
         self._calls += 1
         return x.reshape(*lead, A).to(self.action_spec.dtype)
 
-    def _escape(self, obs: Tensor, action: Tensor) -> Tensor:
+    def _escape(self, obs: Tensor, action: Tensor, stalled: Tensor | None = None) -> Tensor:
         """Re-plan stalled rows with one action held for ``escape_steps`` steps (see the class docstring)."""
         env, R = self.env, self.escape_steps
-        now = env.reward_fn(obs)[..., 0]
-        first = env.imagine(obs, action[:, None])[..., 0]  # the chosen first step's predicted reward
-        stalled = first <= now + self.escape_tol if self.escape_when == "stalled" else torch.ones_like(now, dtype=torch.bool)
+        if stalled is None:
+            now = env.reward_fn(obs)[..., 0]
+            first = env.imagine(obs, action[:, None])[..., 0]  # the chosen first step's predicted reward
+            stalled = first <= now + self.escape_tol
         if not bool(stalled.any()):
             return action
         idx = stalled.nonzero().squeeze(-1)
         A = action.shape[-1]
         low, high = self._low[:A], self._high[:A]
 
-        def held_return(c: Tensor) -> Tensor:  # c [b, λ, A] -> best predicted reward along the held path [b, λ]
+        def held_path(c: Tensor) -> Tensor:  # c [b, λ, A] -> reward along the held path, less escape_tol per step [b, λ, R]
             o = obs[idx][:, None].expand(len(idx), c.shape[1], obs.shape[-1])
-            r = env.imagine(o, c[:, :, None].expand(*c.shape[:2], R, A))  # [b, λ, R]
-            t = torch.arange(1, R + 1, dtype=r.dtype)
-            return (r - self.escape_tol * t).max(-1).values  # the path's closest approach, sooner preferred
+            r = env.imagine(o, c[:, :, None].expand(*c.shape[:2], R, A))
+            return r - self.escape_tol * torch.arange(1, R + 1, dtype=r.dtype)
 
         mean = ((low + high) / 2).expand(len(idx), A)
-        held, _ = cmaes_minimize(lambda c: -held_return(c), mean, self.sigma, low=low, high=high,
+        # score: the path's closest approach, sooner preferred
+        held, _ = cmaes_minimize(lambda c: -held_path(c).max(-1).values, mean, self.sigma, low=low, high=high,
                                  population=self.population, generations=self.optim_steps, tol=self.tol,
                                  generator=self.generator)
         self.escapes += len(idx)
         action = action.clone()
         action[idx] = held
+        self.last_hold[idx] = held_path(held[:, None]).squeeze(1).argmax(-1) + 1  # the step of closest approach
         return action
+
+
+class HeldActionPolicy(nn.Module):
+    """Acts on a held-action plan until its predicted closest approach, then plans again.
+
+    The held-action search (:class:`CMAESPlanner` with ``escape_steps``) plans one action held
+    for ``R`` steps and knows the step ``j*`` at which the model predicts the closest approach
+    (``planner.last_hold``). Re-planning at every step repeats that search ``j*`` times along
+    the same straight joint-space line; this policy keeps the action for ``min(j*, max_hold)``
+    steps instead and plans again sooner where an episode starts (``is_init``, written by
+    torchrl's ``InitTracker``), so noise is still corrected every ``max_hold`` steps at the latest.
+    ``max_hold = 1`` is plain MPC (a plan per step).
+
+    Args:
+        planner: a :class:`CMAESPlanner` (it sets ``last_hold`` on every call).
+        max_hold: the most steps one plan is acted on.
+        init_key: the episode-start flag; rows without a plan are planned for anyway.
+    """
+
+    def __init__(self, planner: "CMAESPlanner", max_hold: int = 5, *, init_key: NestedKey = "is_init") -> None:
+        super().__init__()
+        if max_hold < 1:
+            raise ValueError(f"HeldActionPolicy: max_hold must be >= 1, got {max_hold}")
+        self.planner, self.max_hold, self.init_key = planner, int(max_hold), init_key
+        self.action_key = planner.action_key
+        self._action: Tensor | None = None
+        self._left: Tensor | None = None
+        self.plans = 0  # rows planned (a diagnostic: plans / actions is the re-planning rate)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get("observation")
+        lead = obs.shape[:-1]
+        B = int(np.prod(lead)) if lead else 1
+        A = self.planner.action_spec.shape[-1]
+        if self._action is None or self._action.shape[0] != B:
+            self._action, self._left = torch.zeros(B, A), torch.zeros(B, dtype=torch.int64)
+        init = tensordict.get(self.init_key, None)
+        need = self._left <= 0
+        if init is not None:
+            need = need | init.reshape(B).bool()
+        if bool(need.any()):
+            idx = need.nonzero().squeeze(-1)
+            flat = tensordict.reshape(-1) if lead else tensordict.unsqueeze(0)
+            planned = self.planner.planning(flat[idx])
+            self._action[idx] = planned.reshape(len(idx), A).float()
+            self._left[idx] = self.planner.last_hold.clamp(max=self.max_hold)
+            self.plans += len(idx)
+        self._left -= 1
+        return tensordict.set(self.action_key, self._action.reshape(*lead, A).to(self.planner.action_spec.dtype))
 
 
 def make_ik_baseline(env: EnvBase) -> TensorDictModule:

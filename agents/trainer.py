@@ -54,6 +54,9 @@ class Trainer:
         eval_every, eval_episodes: evaluation period (env steps) and size.
         log_every: period (env steps) of ``train/`` and ``loss/`` metrics.
         checkpoint_every: period (env steps) of ``checkpoint.pt``.
+        writer: optional map from each step's transitions ``[B]`` to the rows written to
+            ``online`` (e.g. :class:`~robozoo.replay.nstep.NStepWriter`, which holds rows back
+            until their n-step window is complete); its ``state_dict`` is checkpointed.
     """
 
     def __init__(
@@ -73,6 +76,7 @@ class Trainer:
         eval_episodes: int = 10,
         log_every: int = 1000,
         checkpoint_every: int = 10_000,
+        writer: Callable[[TensorDictBase], TensorDictBase] | None = None,
     ) -> None:
         if len(env.batch_size) > 1:
             raise ValueError(f"Trainer expects an env with at most one batch dim, got batch_size={env.batch_size}")
@@ -87,6 +91,7 @@ class Trainer:
         self.history: list[dict] = []  # evaluation results, in order
         self.last_eval: dict | None = None
         self._keys = list(TRANSITION_KEYS)
+        self.writer = writer
 
     # -- checkpoint -----------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -97,6 +102,7 @@ class Trainer:
             "updater": self.updater.state_dict(),
             "online_buffer": self.online.state_dict(),
             "policy": self.policy.state_dict() if isinstance(self.policy, nn.Module) else None,
+            "writer": self.writer.state_dict() if hasattr(self.writer, "state_dict") else None,
             "env_steps": self.env_steps,
             "episodes": self.episodes,
             "history": self.history,
@@ -114,6 +120,8 @@ class Trainer:
             self.online.extend(state["online"])
         if state.get("policy") is not None and isinstance(self.policy, nn.Module):
             self.policy.load_state_dict(state["policy"])
+        if state.get("writer") is not None and hasattr(self.writer, "load_state_dict"):
+            self.writer.load_state_dict(state["writer"])
         self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
         torch.set_rng_state(state["torch_rng"])
 
@@ -152,7 +160,11 @@ class Trainer:
                 with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
                     td = self.policy(td)
             td, td_next = env.step_and_maybe_reset(td)
-            self.online.extend(td.select(*self._keys).reshape(-1))
+            rows = td.select(*self._keys).reshape(-1)
+            if self.writer is not None:
+                rows = self.writer(rows)
+            if rows.batch_size[0]:
+                self.online.extend(rows)
             self.env_steps += B
             self.run.advance(B)
             nxt = td.get("next")

@@ -16,8 +16,8 @@ pre-training only     ``--no-keep-demos``: pre-trained, then the demos are dropp
 no priority           ``--no-priority``: ADQN with uniform replay (α = 0, so every w_i = 1)
 ====================  ===========================================================================
 
-The loss (DQfD, Hester et al. 2018): ``J = J_DQ + λ J_E + λ_L2 J_L2`` (agents/dqn.py), double-DQN
-targets, a hard target copy every ``--target-update-period`` critic steps. Priorities are
+The loss (DQfD, Hester et al. 2018): ``J = J_DQ + λ_1 J_n + λ J_E + λ_L2 J_L2`` (agents/dqn.py), double-DQN
+targets, 10-step returns on demos and agent data (``--n-step``, replay/nstep.py), a hard target copy every ``--target-update-period`` critic steps. Priorities are
 ``|δ| + ε`` (``ε_d`` more on demos), written back after every critic step.
 """
 
@@ -35,6 +35,7 @@ from robozoo.collectors import observation_stats, prior_demos
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
 from robozoo.replay import episodes_to_transitions
+from robozoo.replay.nstep import NStepWriter, add_nstep
 from robozoo.replay.prioritized import make_prioritized_buffer
 
 
@@ -61,6 +62,10 @@ class Config(RunConfig):
     """l(a_E, a) for a != a_E (DQfD: 0.8)"""
     lambda_l2: float = 1e-5
     """L2 regularisation of the Q-network (DQfD: 1e-5)"""
+    n_step: int = 10
+    """n of DQfD's n-step TD term J_n (DQfD: 10), on demos and agent data alike; 0: one-step TD only"""
+    lambda_nstep: float = 1.0
+    """λ_1, weight of the n-step term (DQfD: 1.0)"""
     reward_scale: float = 0.1
     """the TD target uses reward_scale * r (+100/-10/-1 becomes +10/-1/-0.1). The 0.8 margin is in Q units: at
     scale 1 it is noise next to Q ~ 60 and pre-training does not separate the demo action (0 % greedy success);
@@ -135,6 +140,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
     else:
         loss = ADQNLoss(qnet, gamma=cfg.gamma, double_dqn=cfg.double_dqn, lambda_margin=cfg.lambda_margin,
                         margin=cfg.margin, lambda_l2=cfg.lambda_l2, reward_scale=cfg.reward_scale,
+                        lambda_nstep=cfg.lambda_nstep if cfg.n_step > 0 else 0.0,
                         loss_function=cfg.loss_function)
     # θ' ← (1 − τ) θ' + τ θ every C critic steps (τ = 1: DQN's hard copy)
     updater = Updater(loss, utd_ratio=1, tau=cfg.tau, target_update_period=cfg.target_update_period, lr=cfg.lr)
@@ -171,6 +177,8 @@ def main(cfg: Config) -> dict:
     if cfg.demos != "0":
         episodes, _ = prior_demos(cfg.demos, lambda: make_env(cfg.env), cfg.out, seed=cfg.seed)
         demos = episodes_to_transitions(episodes)
+        if cfg.n_step > 0:
+            demos = add_nstep(demos, cfg.n_step, cfg.gamma)
     obs_stats = observation_stats(eval_env, 1000) if cfg.obs_norm else None
     policy, loss, updater = make_agent(cfg, env, obs_stats)
     demo_buffer = make_buffer(cfg, demos) if demos is not None else None
@@ -189,7 +197,8 @@ def main(cfg: Config) -> dict:
     warmup = cfg.warmup_steps if cfg.warmup_steps is not None else (0 if pretraining else 1000)
     trainer = Trainer(env, policy, updater, sampler.sample, online, run, total_env_steps=cfg.total_env_steps,
                       warmup_steps=warmup, eval_env=eval_env, eval_every=cfg.eval_every,
-                      eval_episodes=cfg.eval_episodes, checkpoint_every=cfg.checkpoint_every, log_every=cfg.log_every)
+                      eval_episodes=cfg.eval_episodes, checkpoint_every=cfg.checkpoint_every, log_every=cfg.log_every,
+                      writer=NStepWriter(cfg.n_step, cfg.gamma) if cfg.n_step > 0 else None)
     if state is not None:
         trainer.load_state_dict(state)
     final = trainer.train()

@@ -32,10 +32,11 @@ from typing import Literal
 import numpy as np
 import torch
 from tensordict import TensorDict
+from torchrl.envs import InitTracker, TransformedEnv
 
 from robozoo.agents.distill import collect_planner_dataset, distill_actor
 from robozoo.agents.dynamics import make_dynamics, random_transitions
-from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv, make_ik_baseline
+from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv, HeldActionPolicy, make_ik_baseline
 from robozoo.collectors import evaluate
 from robozoo.common import RunConfig, apply_smoke, atomic_write, config_to_dict, parse_config, seed_everything
 
@@ -52,9 +53,9 @@ STUDY = {
     "zoo:reach-3dof": (0.0, 0.05, 0.1),
     "zoo:reach-4dof": (0.0, 0.05, 0.1),
 }
-#: The study's rows: (label, --model, --distill).
-METHODS = (("IK", "ik", False), ("MBRL(GPR)", "gp", False), ("MBRL(ANN)", "nn", False), ("MBRL(SVR)", "svr", False),
-           ("MBRL(GPR)+AN", "gp", True))
+#: The study's runs: (label, --model, --distill). The GP run distils, so it gives two rows: its planner is
+#: MBRL(GPR), its actor MBRL(GPR)+AN (the thesis trains the AN on that same MBRL(GPR) agent's choices).
+METHODS = (("IK", "ik", False), ("MBRL(GPR)", "gp", True), ("MBRL(ANN)", "nn", False), ("MBRL(SVR)", "svr", False))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +86,10 @@ class Config(RunConfig):
     """Adam steps of the GP's marginal-likelihood fit"""
     hold_steps: int | None = None
     """R, steps the searched action is held for; None: enough to cross the widest joint range at full speed"""
+    max_hold: int = 8
+    """the most steps one held-action plan is acted on before planning again (HeldActionPolicy: sooner at the
+    plan's predicted closest approach and at an episode's start); 1 plans every step. Measured (2-DoF, GP, 10 %
+    noise, seed 0, 50 targets): 1 -> 92 %, 114 ms/action; 8 -> 90 %, 30 ms/action"""
     horizon: int = 1
     """H, action-sequence length of the search (CEM/MPPI need H >= 1 too)"""
     optim_steps: int = 15
@@ -101,6 +106,8 @@ class Config(RunConfig):
     """run the whole numerical study (STUDY x METHODS x --seeds) and write DIR/study.md"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """seeds of --study"""
+    study_tasks: tuple[str, ...] = ()
+    """run only these tasks' cells of --study (e.g. one per process; the table lists the cells that exist)"""
     torch_threads: int = 1
     """intra-op threads"""
     out: str = "runs/mbrl_arm"
@@ -121,18 +128,24 @@ def make_model(cfg: Config, dof: int):
 
 
 def make_planner(cfg: Config, env, model_env):
-    """CMA-ES (held-action search), or torchrl's CEM / MPPI on the same model env."""
+    """CMA-ES (held-action search, acted on for up to ``max_hold`` steps), or torchrl's CEM / MPPI on the same model env.
+
+    Returns ``(policy, planner)``: the policy acts, the planner labels states for distillation.
+    """
     if cfg.planner == "cmaes":
         arm = env.arm
         hold = cfg.hold_steps if cfg.hold_steps is not None else math.ceil(max(arm.high - arm.low) / env.max_delta)
-        return CMAESPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps, population=cfg.population,
-                            escape_steps=hold, escape_when="always", seed=cfg.seed)
+        planner = CMAESPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
+                               population=cfg.population, escape_steps=hold, escape_when="always" if hold else "stalled",
+                               seed=cfg.seed)
+        return (HeldActionPolicy(planner, cfg.max_hold) if hold and cfg.max_hold > 1 else planner), planner
     from torchrl.modules.planners import CEMPlanner, MPPIPlanner
 
     top_k = max(2, cfg.population // 8)
     if cfg.planner == "cem":
-        return CEMPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
-                          num_candidates=cfg.population, top_k=top_k)
+        planner = CEMPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
+                             num_candidates=cfg.population, top_k=top_k)
+        return planner, planner
     from torchrl.modules import ValueOperator
     from torchrl.objectives.value import TDLambdaEstimator
 
@@ -140,8 +153,9 @@ def make_planner(cfg: Config, env, model_env):
     torch.nn.init.zeros_(zero.weight)
     torch.nn.init.zeros_(zero.bias)  # V = 0: MPPI weighs candidates by their predicted return alone
     value = TDLambdaEstimator(gamma=1.0, lmbda=1.0, value_network=ValueOperator(zero, in_keys=["observation"]))
-    return MPPIPlanner(model_env, value, temperature=50.0, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
-                       num_candidates=cfg.population, top_k=top_k)
+    planner = MPPIPlanner(model_env, value, temperature=50.0, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
+                          num_candidates=cfg.population, top_k=top_k)
+    return planner, planner
 
 
 class Timed:
@@ -190,8 +204,9 @@ def run(cfg: Config) -> dict:
     t_start = time.perf_counter()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    env = make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise)
-    eval_env = make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise)
+    # InitTracker: the held-action policy plans afresh at every episode start
+    env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise), InitTracker())
+    eval_env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise), InitTracker())
     env.set_seed(cfg.seed)
     eval_env.set_seed(cfg.seed + 1)
     result: dict = {"task": cfg.task, "model": cfg.model, "planner": cfg.planner, "distill": cfg.distill,
@@ -209,18 +224,19 @@ def run(cfg: Config) -> dict:
             model, t0 = make_model(cfg, dof), time.perf_counter()
         model.fit(data)
         result["fit_s"] = time.perf_counter() - t0
-        planner = make_planner(cfg, env, DynamicsModelEnv.from_env(env, model))
+        acting, planner = make_planner(cfg, env, DynamicsModelEnv.from_env(env, model))
         if cfg.model != "kinematics":
-            data, online = online_phase(cfg, env, model, planner, data)
+            data, online = online_phase(cfg, env, model, acting, data)
             result.update(online, fit_s=result["fit_s"] + online["refit_s"], transitions=len(data))
-        policy = Timed(planner)
+        policy = Timed(acting)
     res = evaluate(eval_env, policy, cfg.eval_episodes)
     result.update(success_rate=res["success_rate"], return_mean=res["return_mean"], length_mean=res["length_mean"],
                   plan_ms_per_action=policy.ms_per_action,
                   env_steps=(0 if cfg.model in ("ik", "kinematics") else cfg.warmup) + result.get("online_env_steps", 0))
     if cfg.distill:
         t0 = time.perf_counter()
-        dataset = collect_planner_dataset(env, policy.policy, cfg.distill_episodes, reset_states=cfg.distill_episodes * 10)
+        dataset = collect_planner_dataset(env, planner, cfg.distill_episodes, reset_states=cfg.distill_episodes * 10,
+                                          acting=acting)
         fitted = distill_actor(dataset, steps=cfg.distill_steps, seed=cfg.seed)
         actor = Timed(fitted.actor)
         res = evaluate(eval_env, actor, cfg.eval_episodes)
@@ -234,8 +250,28 @@ def run(cfg: Config) -> dict:
     return result
 
 
+def study_row(task: str, noise: float, label: str, cells: list[dict], *, actor: bool = False) -> dict:
+    """One row of the table from a cell's per-seed summaries (``actor``: the distilled actor of a distilling run)."""
+    if actor:
+        rates, fit = [c["success_rate"] for c in cells], [c["fit_s"] + c["distill_s"] for c in cells]
+        ms = [c["actor_ms_per_action"] for c in cells]
+    else:
+        rates = [c.get("planner_success_rate", c["success_rate"]) for c in cells]
+        fit, ms = [c["fit_s"] for c in cells], [c["plan_ms_per_action"] for c in cells]
+    return {"task": task, "noise": noise, "method": label, "success_mean": float(np.mean(rates)),
+            "success_per_seed": rates, "episodes_per_seed": cells[0]["config"]["eval_episodes"],
+            "fit_s": float(np.mean(fit)), "ms_per_action": float(np.mean(ms)),
+            "wall_s": float(np.mean([c["wall_s"] for c in cells]))}
+
+
 def study(cfg: Config) -> dict:
-    """Every task x noise x method x seed (resumable: a cell whose summary exists is read, not rerun); writes study.md."""
+    """Every task x noise x method x seed (resumable: a cell whose summary exists is read, not rerun); writes study.md.
+
+    ``--study-tasks`` limits which cells are *run*; the table lists every cell with all its seeds on disk.
+    """
+    unknown = set(cfg.study_tasks) - set(STUDY)
+    if unknown:
+        raise ValueError(f"--study-tasks: unknown {sorted(unknown)}; the study's tasks are {list(STUDY)}")
     out, rows = Path(cfg.out), []
     for task, noises in STUDY.items():
         for noise in noises:
@@ -247,22 +283,27 @@ def study(cfg: Config) -> dict:
                     if path.exists():
                         cells.append(json.loads(path.read_text()))
                         continue
+                    if cfg.study_tasks and task not in cfg.study_tasks:
+                        break
                     cell = dataclasses.replace(cfg, task=task, noise=noise, model=model, distill=distill, seed=seed,
-                                               study=False, out=str(run_dir))
+                                               study=False, study_tasks=(), out=str(run_dir))
                     cells.append(run(cell))
-                    print(f"{task} noise {noise:.1%} {label} seed {seed}: {cells[-1]['success_rate']:.0%}", flush=True)
-                rates = [c["success_rate"] for c in cells]
-                rows.append({"task": task, "noise": noise, "method": label, "success_mean": float(np.mean(rates)),
-                             "success_per_seed": rates, "episodes_per_seed": cfg.eval_episodes,
-                             "fit_s": float(np.mean([c["fit_s"] + c.get("distill_s", 0.0) for c in cells])),
-                             "ms_per_action": float(np.mean([c.get("actor_ms_per_action", c["plan_ms_per_action"]) for c in cells]))})
+                    print(f"{task} noise {noise:.1%} {label} seed {seed}: {cells[-1].get('planner_success_rate', cells[-1]['success_rate']):.0%}"
+                          f" ({cells[-1]['wall_s']:.0f} s)", flush=True)
+                if len(cells) < len(cfg.seeds):
+                    continue
+                rows.append(study_row(task, noise, label, cells))
+                if distill:
+                    rows.append(study_row(task, noise, label + "+AN", cells, actor=True))
     lines = [f"success rate over {cfg.eval_episodes} test targets x {len(cfg.seeds)} seeds (mean; per seed); model "
              "training time (s, incl. distillation); time per action (ms, planner or actor, per arm of a batch of "
-             f"{cfg.num_envs})", "", "| task | noise | method | success | per seed | train (s) | ms / action |",
-             "|---|---|---|---|---|---|---|"]
+             f"{cfg.num_envs}); wall time per run (s)", "",
+             "| task | noise | method | success | per seed | train (s) | ms / action | wall (s) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['task']} | {r['noise']:.1%} | {r['method']} | {r['success_mean']:.0%} | "
-                     f"{', '.join(f'{x:.0%}' for x in r['success_per_seed'])} | {r['fit_s']:.1f} | {r['ms_per_action']:.1f} |")
+                     f"{', '.join(f'{x:.0%}' for x in r['success_per_seed'])} | {r['fit_s']:.1f} | "
+                     f"{r['ms_per_action']:.1f} | {r['wall_s']:.0f} |")
     write_text(out / "study.md", "\n".join(lines) + "\n")
     write_text(out / "study.json", json.dumps(rows, indent=2))
     print("\n".join(lines))

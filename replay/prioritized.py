@@ -64,6 +64,7 @@ from torchrl.data.replay_buffers.storages import Storage
 from torchrl.data.replay_buffers.writers import Writer
 
 from .offline import TRANSITION_KEYS, episodes_to_transitions
+from .nstep import NSTEP_KEYS
 
 __all__ = [
     "DQFD_AGENT_EPS",
@@ -702,8 +703,9 @@ def seed_demos(buffer: ReplayBuffer, demos: TensorDictBase | Sequence[TensorDict
         demos: a transitions TensorDict ``[N]``, a list of episodes
             (:func:`~robozoo.replay.offline.episodes_to_transitions`), or an offline buffer.
         keys: the keys to keep. Default: :data:`~robozoo.replay.offline.TRANSITION_KEYS`, plus
-            ``pixels``/``next/pixels`` when the demos have them: the keys agent data has
-            too, since every later write must carry the buffer's keys.
+            ``pixels``/``next/pixels`` and the ``nstep`` entries (:mod:`robozoo.replay.nstep`) when
+            the demos have them: the keys agent data has too, since every later write must carry
+            the buffer's keys.
 
     Returns:
         ``buffer``, now holding the ``N`` demonstrations in slots ``[0, N)``.
@@ -727,7 +729,7 @@ def seed_demos(buffer: ReplayBuffer, demos: TensorDictBase | Sequence[TensorDict
                          "with episodes_to_transitions(episodes)")
     present = {_key(k) for k in data.keys(True, True)}
     if keys is None:
-        keys = [k for k in TRANSITION_KEYS if k in present] + [k for k in _PIXEL_KEYS if k in present]
+        keys = [k for k in (*TRANSITION_KEYS, *_PIXEL_KEYS, *NSTEP_KEYS) if k in present]
         if not keys:
             raise KeyError(f"seed_demos: the demos have none of {['/'.join(k) for k in TRANSITION_KEYS]}; pass keys= "
                            "to name the keys to keep")

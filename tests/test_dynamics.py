@@ -169,3 +169,11 @@ def test_bad_transitions():
     with pytest.raises(ValueError, match="kernel must be 'rbf' or 'matern52'"):
         GPDynamics(kernel="linear")
     assert issubclass(GPDynamics, DynamicsModel) and ArmKinematicsDynamics(ARM, 0.15).fitted
+
+
+def test_svr_torch_prediction_is_sklearns(fitted):
+    """The torch decision function (one kernel matrix for every output) equals SVR.predict."""
+    model = fitted["svr"]
+    x = torch.randn(300, model.x_mean.shape[0])
+    ours, _ = model._predict(x, with_std=False)
+    assert torch.allclose(ours, model.predict_sklearn(x), atol=1e-5)
