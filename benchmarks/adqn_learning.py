@@ -8,11 +8,12 @@ subprocess per run, resumable; arguments after ``--`` go to every run).
 Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
 
 ====================  ==============================================================
-``adqn``              the recipe's defaults (pre-training, demos kept, prioritised)
+``adqn``              the recipe's defaults (pre-training, demos kept, prioritised, 10-step returns)
 ``dqn``               ``--demos 0``: double DQN from scratch
 ``ann``               ``--bc``: behaviour cloning on the demos
 ``pretrain_only``     ``--no-keep-demos``: pre-trained, demos dropped online
 ``adqn_no_priority``  ``--no-priority``: uniform replay
+``adqn_1step``        ``--n-step 0``: one-step TD only (no DQfD n-step term)
 ====================  ==============================================================
 
 Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
@@ -23,7 +24,7 @@ from __future__ import annotations
 from learning_sweep import sweep
 
 VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only": ["--no-keep-demos"],
-            "adqn_no_priority": ["--no-priority"]}
+            "adqn_no_priority": ["--no-priority"], "adqn_1step": ["--n-step", "0"]}
 TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
 
 if __name__ == "__main__":

@@ -123,7 +123,7 @@ class Config(RunConfig):
 
 
 #: What --smoke changes (fields left at their defaults): a budget of seconds (tests/test_adqn_recipe.py).
-SMOKE = dict(total_env_steps=1500, demos="20", pretrain_steps=2000, eval_every=500, eval_episodes=10, log_every=250,
+SMOKE = dict(total_env_steps=1500, demos="20", pretrain_steps=3000, eval_every=500, eval_episodes=10, log_every=250,
              eps_steps=1000, checkpoint_every=1000)
 
 

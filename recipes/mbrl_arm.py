@@ -99,7 +99,10 @@ class Config(RunConfig):
     eval_episodes: int = 50
     """test targets"""
     distill_episodes: int = 30
-    """planner episodes labelled for the actor (plus as many reset states)"""
+    """planner episodes on the training env whose (state, action) pairs the actor regresses on"""
+    distill_resets: int = 100
+    """also label this many fresh start states with the planner (wider coverage than the episodes' paths; each costs
+    one held-action search, 0.22 s on the 2-DoF arm with 1,000 GP transitions)"""
     distill_steps: int = 3000
     """Adam steps of the actor regression"""
     study: bool = False
@@ -235,7 +238,7 @@ def run(cfg: Config) -> dict:
                   env_steps=(0 if cfg.model in ("ik", "kinematics") else cfg.warmup) + result.get("online_env_steps", 0))
     if cfg.distill:
         t0 = time.perf_counter()
-        dataset = collect_planner_dataset(env, planner, cfg.distill_episodes, reset_states=cfg.distill_episodes * 10,
+        dataset = collect_planner_dataset(env, planner, cfg.distill_episodes, reset_states=cfg.distill_resets,
                                           acting=acting)
         fitted = distill_actor(dataset, steps=cfg.distill_steps, seed=cfg.seed)
         actor = Timed(fitted.actor)

@@ -32,7 +32,9 @@ def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_prio
     assert sum(round(h["success_rate"] * 10) for h in s["eval_history"]) >= 2, s["eval_history"]  # 10 episodes each
     state = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
     writer = state["online_buffer"]["_writer"]
-    assert writer["n_demo"] == s["demo_transitions"] and writer["write_count"] == s["demo_transitions"] + 600
+    pending = sum(0 if rows is None else len(rows) for rows in state["writer"]["pending"])  # n-step windows still open
+    assert 0 <= pending < 10 and state["writer"]["n"] == 10
+    assert writer["n_demo"] == s["demo_transitions"] and writer["write_count"] == s["demo_transitions"] + 600 - pending
     eps_600 = float(state["policy"]["module.1.eps"])
     priorities = state["online_buffer"]["_sampler"]
     assert eps_600 < 0.1  # annealed from 0.1 after pre-training
@@ -42,7 +44,8 @@ def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_prio
     assert [h["env_steps"] for h in s["eval_history"]] == [0, 500, 600, 900]
     state = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
     assert float(state["policy"]["module.1.eps"]) < eps_600  # the schedule went on, not restarted at 0.1
-    assert state["online_buffer"]["_writer"]["write_count"] == s["demo_transitions"] + 900
+    pending = sum(0 if rows is None else len(rows) for rows in state["writer"]["pending"])
+    assert state["online_buffer"]["_writer"]["write_count"] == s["demo_transitions"] + 900 - pending  # none lost on resume
     assert priorities is not None
 
 

@@ -192,3 +192,29 @@ def test_errors():
         DynamicsModelEnv.from_env(dmc, ArmKinematicsDynamics(env.arm, 0.15))
     with pytest.raises(ValueError, match="is not a zoo arm"):
         make_ik_baseline(dmc)
+
+
+def test_held_action_policy_plans_again_at_closest_approach_and_episode_start():
+    """The held plan is acted on for min(j*, max_hold) steps; is_init rows are planned at once; it still reaches."""
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    from robozoo.agents.planners import HeldActionPolicy
+
+    env = TransformedEnv(make_env("zoo:reach-2dof", num_envs=4), InitTracker())
+    env.set_seed(0)
+    planner = CMAESPlanner(_model_env(env), optim_steps=10, population=16, escape_steps=40, escape_when="always", seed=0)
+    policy = HeldActionPolicy(planner, max_hold=6)
+    td = env.reset()
+    first = policy(td.clone())["action"]
+    assert policy.plans == 4 and (1 <= planner.last_hold).all() and (planner.last_hold <= 40).all()
+    left = policy._left.clone()
+    assert torch.equal(left, planner.last_hold.clamp(max=6) - 1)
+    again = td.clone().set("is_init", torch.tensor([[True], [False], [False], [False]]))
+    policy._left[1:] = 3  # rows 1-3 are mid-plan: only row 0 (a new episode) is planned again
+    out = policy(again)["action"]
+    assert policy.plans == 5 and torch.equal(out[1:], first[1:])
+    env.set_seed(0)
+    res = evaluate(env, HeldActionPolicy(planner, max_hold=6), episodes=8)
+    assert res["success_rate"] >= 0.85
+    with pytest.raises(ValueError, match="max_hold"):
+        HeldActionPolicy(planner, max_hold=0)
