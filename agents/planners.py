@@ -55,6 +55,7 @@ __all__ = [
     "cmaes_minimize",
     "CMAESPlanner",
     "make_ik_baseline",
+    "zero_value_estimator",
 ]
 
 
@@ -527,6 +528,18 @@ class HeldActionPolicy(nn.Module):
             self.plans += len(idx)
         self._left -= 1
         return tensordict.set(self.action_key, self._action.reshape(*lead, A).to(self.planner.action_spec.dtype))
+
+
+def zero_value_estimator(observation_dim: int, *, gamma: float = 1.0, lmbda: float = 1.0):
+    """torchrl's ``TDLambdaEstimator`` on ``V ≡ 0``: MPPI then weighs candidates by their predicted return alone
+    (torchrl's ``MPPIPlanner`` needs an advantage module; a model-based arm task has no learnt value)."""
+    from torchrl.modules import ValueOperator
+    from torchrl.objectives.value import TDLambdaEstimator
+
+    zero = nn.Linear(observation_dim, 1)
+    nn.init.zeros_(zero.weight)
+    nn.init.zeros_(zero.bias)
+    return TDLambdaEstimator(gamma=gamma, lmbda=lmbda, value_network=ValueOperator(zero, in_keys=["observation"]))
 
 
 def make_ik_baseline(env: EnvBase) -> TensorDictModule:

@@ -93,6 +93,16 @@ class Trainer:
         self._keys = list(TRANSITION_KEYS)
         self.writer = writer
 
+    #: the run-config fields :meth:`from_config` reads (every Trainer recipe's Config has them)
+    CONFIG_FIELDS = ("total_env_steps", "warmup_steps", "eval_every", "eval_episodes", "checkpoint_every", "log_every")
+
+    @classmethod
+    def from_config(cls, cfg, env: EnvBase, policy, updater: Updater, sampler, online: ReplayBuffer, run: RunOutputs,
+                    **kwargs) -> "Trainer":
+        """A Trainer with the schedule of a recipe's ``cfg`` (:data:`CONFIG_FIELDS`); ``kwargs`` add or override."""
+        schedule = {f: getattr(cfg, f) for f in cls.CONFIG_FIELDS if hasattr(cfg, f)}
+        return cls(env, policy, updater, sampler, online, run, **{**schedule, **kwargs})
+
     # -- checkpoint -----------------------------------------------------------------
     def state_dict(self) -> dict:
         """Everything needed to continue: networks, optimisers, online buffer (with its sampler's

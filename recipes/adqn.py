@@ -195,10 +195,8 @@ def main(cfg: Config) -> dict:
         run.log({f"train/pretrain_{k.split('/')[-1]}": v for k, v in pretrained.items()}, 0)
     updater.on_critic_step = priority_hook(sampler) if (cfg.priority and not cfg.bc) else None
     warmup = cfg.warmup_steps if cfg.warmup_steps is not None else (0 if pretraining else 1000)
-    trainer = Trainer(env, policy, updater, sampler.sample, online, run, total_env_steps=cfg.total_env_steps,
-                      warmup_steps=warmup, eval_env=eval_env, eval_every=cfg.eval_every,
-                      eval_episodes=cfg.eval_episodes, checkpoint_every=cfg.checkpoint_every, log_every=cfg.log_every,
-                      writer=NStepWriter(cfg.n_step, cfg.gamma) if cfg.n_step > 0 else None)
+    trainer = Trainer.from_config(cfg, env, policy, updater, sampler.sample, online, run, warmup_steps=warmup,
+                                  eval_env=eval_env, writer=NStepWriter(cfg.n_step, cfg.gamma) if cfg.n_step > 0 else None)
     if state is not None:
         trainer.load_state_dict(state)
     final = trainer.train()

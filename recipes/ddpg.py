@@ -147,9 +147,7 @@ def main(cfg: Config) -> dict:
     online = make_online_buffer(cfg.total_env_steps)
     ratio = cfg.offline_ratio if offline is not None else 0.0
     sampler = SymmetricSampler(offline, online, batch_size=cfg.batch_size, offline_ratio=ratio)
-    trainer = Trainer(env, policy, updater, sampler, online, run, total_env_steps=cfg.total_env_steps,
-                      warmup_steps=cfg.warmup_steps, eval_env=eval_env, eval_policy=actor, eval_every=cfg.eval_every,
-                      eval_episodes=cfg.eval_episodes, checkpoint_every=cfg.checkpoint_every, log_every=cfg.log_every)
+    trainer = Trainer.from_config(cfg, env, policy, updater, sampler, online, run, eval_env=eval_env, eval_policy=actor)
     state = run.load_checkpoint() if cfg.resume else None
     if state is not None:
         trainer.load_state_dict(state)

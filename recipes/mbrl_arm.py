@@ -36,7 +36,8 @@ from torchrl.envs import InitTracker, TransformedEnv
 
 from robozoo.agents.distill import collect_planner_dataset, distill_actor
 from robozoo.agents.dynamics import make_dynamics, random_transitions
-from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv, HeldActionPolicy, make_ik_baseline
+from robozoo.agents.planners import (CMAESPlanner, DynamicsModelEnv, HeldActionPolicy, make_ik_baseline,
+                                     zero_value_estimator)
 from robozoo.collectors import evaluate
 from robozoo.common import RunConfig, apply_smoke, atomic_write, config_to_dict, parse_config, seed_everything
 
@@ -149,13 +150,7 @@ def make_planner(cfg: Config, env, model_env):
         planner = CEMPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
                              num_candidates=cfg.population, top_k=top_k)
         return planner, planner
-    from torchrl.modules import ValueOperator
-    from torchrl.objectives.value import TDLambdaEstimator
-
-    zero = torch.nn.Linear(env.observation_spec["observation"].shape[-1], 1)
-    torch.nn.init.zeros_(zero.weight)
-    torch.nn.init.zeros_(zero.bias)  # V = 0: MPPI weighs candidates by their predicted return alone
-    value = TDLambdaEstimator(gamma=1.0, lmbda=1.0, value_network=ValueOperator(zero, in_keys=["observation"]))
+    value = zero_value_estimator(env.observation_spec["observation"].shape[-1])  # V = 0: the predicted return alone
     planner = MPPIPlanner(model_env, value, temperature=50.0, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
                           num_candidates=cfg.population, top_k=top_k)
     return planner, planner

@@ -168,9 +168,7 @@ def main(cfg: Config) -> dict:
     actor, loss, updater = make_agent(cfg, env, obs_stats)
     online = make_online_buffer(cfg.total_env_steps + len(offline))
     sampler = make_sampler(cfg, offline, online)
-    trainer = Trainer(env, actor, updater, sampler, online, run, total_env_steps=cfg.total_env_steps,
-                      warmup_steps=cfg.warmup_steps, eval_env=eval_env, eval_every=cfg.eval_every,
-                      eval_episodes=cfg.eval_episodes, checkpoint_every=cfg.checkpoint_every, log_every=cfg.log_every)
+    trainer = Trainer.from_config(cfg, env, actor, updater, sampler, online, run, eval_env=eval_env)
     state = run.load_checkpoint() if cfg.resume else None
     if state is not None:
         trainer.load_state_dict(state)

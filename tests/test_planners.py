@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.modules import ValueOperator
 from torchrl.modules.planners import CEMPlanner, MPPIPlanner
-from torchrl.objectives.value import TDLambdaEstimator
 
 from robozoo.agents.distill import collect_planner_dataset, distill_actor, planner_labels
 from robozoo.agents.dynamics import ArmKinematicsDynamics, GPDynamics, random_transitions
@@ -19,6 +17,7 @@ from robozoo.agents.planners import (
     DynamicsModelEnv,
     cmaes_minimize,
     make_ik_baseline,
+    zero_value_estimator,
 )
 from robozoo.collectors import evaluate, run_episodes
 from robozoo.envs import make_env
@@ -128,11 +127,8 @@ def test_torchrl_cem_and_mppi_run_on_the_model_env():
     d0 = _distance(td["observation"], 2)
     torch.manual_seed(0)
     cem = CEMPlanner(model_env, planning_horizon=2, optim_steps=5, num_candidates=64, top_k=8)
-    linear = torch.nn.Linear(8, 1)
-    torch.nn.init.zeros_(linear.weight)
-    torch.nn.init.zeros_(linear.bias)
-    value = ValueOperator(linear, in_keys=["observation"])  # V = 0: MPPI's advantage is the λ-return of the rewards
-    mppi = MPPIPlanner(model_env, TDLambdaEstimator(gamma=0.99, lmbda=0.95, value_network=value), temperature=50.0,
+    value = zero_value_estimator(8, gamma=0.99, lmbda=0.95)  # V = 0: MPPI's advantage is the λ-return of the rewards
+    mppi = MPPIPlanner(model_env, value, temperature=50.0,
                        planning_horizon=2, optim_steps=5, num_candidates=64, top_k=8)
     for planner in (cem, mppi):
         action = planner(td.clone())["action"]  # the real env's TensorDict, with all its keys
