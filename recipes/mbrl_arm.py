@@ -93,10 +93,16 @@ class Config(RunConfig):
     noise, seed 0, 50 targets): 1 -> 92 %, 114 ms/action; 8 -> 90 %, 30 ms/action"""
     horizon: int = 1
     """H, action-sequence length of the search (CEM/MPPI need H >= 1 too)"""
-    optim_steps: int = 15
+    optim_steps: int = 10
     """search iterations per action (CMA-ES generations, CEM/MPPI steps)"""
-    population: int = 32
+    population: int = 16
     """candidates per iteration"""
+    sigma: float = 1.0
+    """CMA-ES's initial step size (action units; the box is [-1, 1])"""
+    escape_tol: float = 1e-4
+    """the held path's score is its closest predicted approach less this per step (metres), so sooner wins ties.
+    Ideal model, 50 targets x seeds 1, 2 (2/3/4-DoF, place-2d): these defaults (sigma 1, 16 x 10) 100/100, 94/84,
+    92/92, 100/100 %; sigma 0.5, 32 x 15, tol 1e-3: 98/100, 94/96, 86/90, 100/100 % at 3x the model calls"""
     eval_episodes: int = 50
     """test targets"""
     distill_episodes: int = 30
@@ -119,7 +125,7 @@ class Config(RunConfig):
 
 #: What --smoke changes (fields left at their defaults): seconds, on the 2-DoF arm (tests/test_mbrl_recipe.py).
 SMOKE = dict(warmup=200, train_episodes=10, refit_every=400, gp_iterations=20, eval_episodes=10, distill_episodes=10,
-             distill_steps=500, optim_steps=10, population=16, seeds=(0,))
+             distill_steps=500, seeds=(0,))
 
 
 def make_model(cfg: Config, dof: int):
@@ -140,8 +146,8 @@ def make_planner(cfg: Config, env, model_env):
         arm = env.arm
         hold = cfg.hold_steps if cfg.hold_steps is not None else math.ceil(max(arm.high - arm.low) / env.max_delta)
         planner = CMAESPlanner(model_env, planning_horizon=cfg.horizon, optim_steps=cfg.optim_steps,
-                               population=cfg.population, escape_steps=hold, escape_when="always" if hold else "stalled",
-                               seed=cfg.seed)
+                               population=cfg.population, sigma=cfg.sigma, escape_steps=hold, escape_tol=cfg.escape_tol,
+                               escape_when="always" if hold else "stalled", seed=cfg.seed)
         return (HeldActionPolicy(planner, cfg.max_hold) if hold and cfg.max_hold > 1 else planner), planner
     from torchrl.modules.planners import CEMPlanner, MPPIPlanner
 
