@@ -8,7 +8,11 @@ joint angles + action as inputs) on ``--transitions`` motor-babbling transitions
 simulated arm, then the time of one planning call for one state (``ms_per_action``) and
 for 16 states at once (``ms_per_batch16``), for CMA-ES in torch (scored by
 ``DynamicsModelEnv.imagine`` and by TorchRL's ``rollout``) and through pycma, and the
-success rate of the torch planner in 8 episodes. Then GP fit seconds for each data size
+success rate of the torch planner in 8 episodes. ``held`` is the recipe's own search
+(``recipes/mbrl_arm.make_planner``: one action held for ``R`` steps, scored by its closest
+approach, acted on by ``HeldActionPolicy``): ms per plan, and ms per action in the loop (10
+arms batched, 20 episodes, the re-planning rate included), with its ratio to the one-step
+``torch`` search measured in the same process. Then GP fit seconds for each data size
 (2-DoF arm, ``--scaling-iterations`` Adam steps; the cost is linear in them), and the mean-prediction time for a population
 of 32. Times are wall-clock and process CPU time (the CPU time is what an idle machine's
 wall time would be for this single-threaded code).
@@ -21,10 +25,12 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
+from torchrl.envs import InitTracker, TransformedEnv  # noqa: E402
 
 from robozoo.agents.dynamics import GPDynamics, random_transitions  # noqa: E402
 from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv  # noqa: E402
@@ -68,6 +74,34 @@ def planning(name: str, transitions: int, iterations: int, calls: int, seed: int
     ev = make_env(f"zoo:{name}", num_envs=8)
     ev.set_seed(seed)
     out["torch"]["success_rate_8_episodes"] = evaluate(ev, CMAESPlanner(model_env, seed=seed), episodes=8)["success_rate"]
+    out["held"] = held_search(name, model, seed, calls)
+    out["held"]["ms_per_action_vs_one_step"] = round(out["held"]["ms_per_action_in_loop"] / out["torch"]["ms_per_action"]["cpu_ms"], 2)
+    return out
+
+
+def held_search(name: str, model, seed: int, calls: int) -> dict:
+    """The recipe's held-action search on ``model``: per plan, and per action in the loop (CPU ms)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+    import mbrl_arm
+
+    cfg = mbrl_arm.Config(task=f"zoo:{name}", seed=seed)
+    env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs), InitTracker())
+    acting, planner = mbrl_arm.make_planner(cfg, env, DynamicsModelEnv.from_env(env, model))
+    env.set_seed(seed)
+    td = env.reset()
+    out = {"R": planner.escape_steps, "population": cfg.population, "generations": cfg.optim_steps,
+           "max_hold": cfg.max_hold, "ms_per_plan_batch10": _timed(lambda: planner(td.clone()), max(calls // 4, 2))}
+    c, actions = time.process_time(), 0
+
+    def counted(t):
+        nonlocal actions
+        actions += t.batch_size.numel()
+        return acting(t)
+
+    res = evaluate(env, counted, 20)
+    out["ms_per_action_in_loop"] = round((time.process_time() - c) / actions * 1e3, 2)  # incl. env stepping
+    out["plans_per_action"] = round(acting.plans / actions, 3) if hasattr(acting, "plans") else 1.0
+    out["success_rate_20_episodes"] = res["success_rate"]
     return out
 
 
