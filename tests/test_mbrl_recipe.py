@@ -1,5 +1,6 @@
 """recipes/mbrl_arm.py: --smoke reaches targets on the 2-DoF arm; the study mode writes the thesis' table and resumes."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -26,18 +27,25 @@ def test_study_writes_the_table_and_reuses_finished_cells(tmp_path, monkeypatch)
     import mbrl_arm
 
     monkeypatch.setattr(mbrl_arm, "STUDY", {"zoo:reach-2dof": (0.0, 0.2)})
-    monkeypatch.setattr(mbrl_arm, "METHODS", (("IK", "ik", False), ("MBRL(kin)", "kinematics", False)))
-    cfg = mbrl_arm.Config(out=str(tmp_path), study=True, seeds=(0,), eval_episodes=10, optim_steps=8, population=16)
+    # a distilling run gives two rows: its planner's and its actor's (+AN)
+    monkeypatch.setattr(mbrl_arm, "METHODS", (("IK", "ik", False), ("MBRL(kin)", "kinematics", True)))
+    cfg = mbrl_arm.Config(out=str(tmp_path), study=True, seeds=(0,), eval_episodes=10, distill_episodes=2,
+                          distill_resets=4, distill_steps=50)
     result = mbrl_arm.main(cfg)
     rows = {(r["noise"], r["method"]): r for r in result["rows"]}
-    assert set(rows) == {(0.0, "IK"), (0.0, "MBRL(kin)"), (0.2, "IK"), (0.2, "MBRL(kin)")}
+    assert set(rows) == {(n, m) for n in (0.0, 0.2) for m in ("IK", "MBRL(kin)", "MBRL(kin)+AN")}
     assert rows[(0.0, "IK")]["success_mean"] == 1.0 and rows[(0.0, "MBRL(kin)")]["success_mean"] >= 0.9
+    planner_cell = json.loads((tmp_path / "study" / "reach-2dof_noise0_MBRL(kin)_seed0" / "summary.json").read_text())
+    assert rows[(0.0, "MBRL(kin)")]["success_per_seed"] == [planner_cell["planner_success_rate"]]
+    assert rows[(0.0, "MBRL(kin)+AN")]["success_per_seed"] == [planner_cell["success_rate"]]
     table = (tmp_path / "study.md").read_text()
     assert "| zoo:reach-2dof | 20.0% | IK |" in table
     cell = tmp_path / "study" / "reach-2dof_noise0_IK_seed0" / "summary.json"
     before = cell.stat().st_mtime_ns
     mbrl_arm.main(cfg)  # resumes: finished cells are read back, not rerun
     assert cell.stat().st_mtime_ns == before
+    with pytest.raises(ValueError, match="study-tasks"):
+        mbrl_arm.main(dataclasses.replace(cfg, study_tasks=("zoo:reach-9dof",)))
 
 
 @pytest.mark.parametrize("planner", ["cem", "mppi"])
