@@ -66,6 +66,7 @@ __all__ = [
     "NNDynamics",
     "SVRDynamics",
     "ArmKinematicsDynamics",
+    "JointLimitedDynamics",
     "make_dynamics",
     "DYNAMICS_MODELS",
     "random_transitions",
@@ -581,6 +582,65 @@ class ArmKinematicsDynamics(DynamicsModel):
 
     def _predict(self, x: Tensor, with_std: bool):  # pragma: no cover - predict is overridden
         raise RuntimeError("ArmKinematicsDynamics.predict works on raw observations")
+
+
+class JointLimitedDynamics(DynamicsModel):
+    """A learned model fed the joint step the arm's controller actually commands (known joint limits).
+
+    The zoo arms command ``q_ref = clip(q + clip(a, −1, 1)·max_delta, low, high)``, so an
+    action that pushes a joint into its limit moves it less, or not at all. A smooth regressor
+    (GP, MLP, SVR) of ``(q, a) → Δs`` rounds that kink off and predicts motion into the limit,
+    and the planner then pushes against it for the rest of the episode (measured: every failed
+    2-DoF GP episode ended at a limit). This wrapper gives the inner model the effective action
+    ``a_eff = (clip(q + clip(a, −1, 1)·max_delta, low, high) − q) / max_delta`` when fitting
+    and predicting; the joint range is the robot's spec, which analytic IK uses too.
+
+    Args:
+        model: the learned model (its ``input_dims`` should include the joints).
+        low, high: joint limits ``[N]`` (rad); the joints are the observation's first ``N`` dims.
+        max_delta: the joint step of an action of 1 (rad).
+    """
+
+    def __init__(self, model: DynamicsModel, low: Sequence[float], high: Sequence[float], max_delta: float) -> None:
+        super().__init__(input_dims=model.input_dims)
+        self.model, self.max_delta = model, float(max_delta)
+        self.name = model.name
+        self.register_buffer("_low", torch.as_tensor(np.asarray(low), dtype=torch.float32))
+        self.register_buffer("_high", torch.as_tensor(np.asarray(high), dtype=torch.float32))
+        if self._low.shape != self._high.shape or self._low.dim() != 1 or not (self._low < self._high).all():
+            raise ValueError(f"JointLimitedDynamics: low and high must be [N] with low < high, got {low} and {high}")
+
+    def effective_action(self, obs: Tensor, action: Tensor) -> Tensor:
+        """``a_eff`` (class docstring), the same shape as ``action``."""
+        n = self._low.numel()
+        if action.shape[-1] != n or obs.shape[-1] < n:
+            raise ValueError(f"JointLimitedDynamics: expected {n} joints first in obs [..., D >= {n}] and action [..., {n}], "
+                             f"got obs {list(obs.shape)} and action {list(action.shape)}")
+        q = obs[..., :n].float()
+        target = (q + action.float().clamp(-1, 1) * self.max_delta).clamp(self._low, self._high)
+        return ((target - q) / self.max_delta).to(action.dtype)
+
+    @property
+    def fitted(self) -> bool:
+        return self.model.fitted
+
+    def fit(self, transitions: TensorDictBase) -> "JointLimitedDynamics":
+        obs, action, _ = _read_transitions(transitions, type(self).__name__)
+        td = transitions.select("observation", ("next", "observation")).set("action", self.effective_action(obs, action))
+        self.model.fit(td)
+        self.obs_dim, self.action_dim = self.model.obs_dim, self.model.action_dim
+        return self
+
+    def predict(self, obs: Tensor, action: Tensor, *, with_std: bool = True) -> tuple[Tensor, Tensor | None]:
+        if not self.fitted:
+            self.model.predict(obs, action, with_std=with_std)  # raises the inner model's "called before fit"
+        return self.model.predict(obs, self.effective_action(obs, action), with_std=with_std)
+
+    def _fit(self, x: Tensor, y: Tensor) -> None:  # pragma: no cover - fit is overridden
+        raise RuntimeError("JointLimitedDynamics fits its inner model")
+
+    def _predict(self, x: Tensor, with_std: bool):  # pragma: no cover - predict is overridden
+        raise RuntimeError("JointLimitedDynamics predicts with its inner model")
 
 
 #: name -> class, for :func:`make_dynamics`

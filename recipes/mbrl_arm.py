@@ -35,7 +35,7 @@ from tensordict import TensorDict
 from torchrl.envs import InitTracker, TransformedEnv
 
 from robozoo.agents.distill import collect_planner_dataset, distill_actor
-from robozoo.agents.dynamics import make_dynamics, random_transitions
+from robozoo.agents.dynamics import JointLimitedDynamics, make_dynamics, random_transitions
 from robozoo.agents.planners import (CMAESPlanner, DynamicsModelEnv, HeldActionPolicy, make_ik_baseline,
                                      zero_value_estimator)
 from robozoo.collectors import evaluate
@@ -81,6 +81,12 @@ class Config(RunConfig):
     """online plan/act/append/refit episodes"""
     refit_every: int = 200
     """transitions between refits during the online phase"""
+    joint_limits: bool = True
+    """feed the model the joint step the controller commands at the joint limits (JointLimitedDynamics); False:
+    the raw action, whose saturation at a limit the smooth model must learn (and rounds off)"""
+    final_refit: bool = True
+    """refit once more on everything collected when the online phase ends (else the final model misses the
+    transitions since the last refit: up to refit_every - 1 of ~300 online ones on the 2-DoF arm)"""
     max_transitions: int = 1000
     """the model fits on the most recent this many transitions (exact GP cost grows as N^3)"""
     gp_iterations: int = 50
@@ -128,13 +134,19 @@ SMOKE = dict(warmup=200, train_episodes=10, refit_every=400, gp_iterations=20, e
              distill_steps=500, seeds=(0,))
 
 
-def make_model(cfg: Config, dof: int):
-    """The dynamics model; its inputs are the joints and the action (the end effector and target follow from them)."""
+def make_model(cfg: Config, env):
+    """The dynamics model; its inputs are the joints and the action (the end effector and target follow from them).
+
+    With ``joint_limits`` it is fed the joint step the controller commands (:class:`JointLimitedDynamics`).
+    """
+    dof = env.arm.dof
     if cfg.model == "gp":
-        return make_dynamics("gp", iterations=cfg.gp_iterations, input_dims=range(dof), seed=cfg.seed)
-    if cfg.model == "svr":  # deterministic: scikit-learn's SVR has no random state
-        return make_dynamics("svr", input_dims=range(dof))
-    return make_dynamics(cfg.model, input_dims=range(dof), seed=cfg.seed)
+        model = make_dynamics("gp", iterations=cfg.gp_iterations, input_dims=range(dof), seed=cfg.seed)
+    elif cfg.model == "svr":  # deterministic: scikit-learn's SVR has no random state
+        model = make_dynamics("svr", input_dims=range(dof))
+    else:
+        model = make_dynamics(cfg.model, input_dims=range(dof), seed=cfg.seed)
+    return JointLimitedDynamics(model, env.arm.low, env.arm.high, env.max_delta) if cfg.joint_limits else model
 
 
 def make_planner(cfg: Config, env, model_env):
@@ -199,6 +211,10 @@ def online_phase(cfg: Config, env, model, planner, data: TensorDict) -> tuple[Te
             model.fit(data)
             fit_s, fits, since_fit = fit_s + time.perf_counter() - t0, fits + 1, 0
         td = td_next
+    if cfg.final_refit and since_fit > 0:  # the test targets are planned with a model of all the data
+        t0 = time.perf_counter()
+        model.fit(data)
+        fit_s, fits = fit_s + time.perf_counter() - t0, fits + 1
     return data, {"refits": fits, "refit_s": fit_s, "online_episodes": episodes, "online_env_steps": steps,
                   "online_success_rate": successes / max(episodes, 1)}
 
@@ -219,13 +235,12 @@ def run(cfg: Config) -> dict:
         policy = Timed(make_ik_baseline(env))
         result.update(fit_s=0.0)
     else:
-        dof = env.arm.dof
         if cfg.model == "kinematics":
             model = make_dynamics("kinematics", arm=env.arm, max_delta=env.max_delta)
             data, t0 = None, time.perf_counter()
         else:
             data = random_transitions(env, cfg.warmup, seed=cfg.seed).select("observation", "action", ("next", "observation"))
-            model, t0 = make_model(cfg, dof), time.perf_counter()
+            model, t0 = make_model(cfg, env), time.perf_counter()
         model.fit(data)
         result["fit_s"] = time.perf_counter() - t0
         acting, planner = make_planner(cfg, env, DynamicsModelEnv.from_env(env, model))

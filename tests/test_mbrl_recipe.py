@@ -69,5 +69,7 @@ def test_bad_noise_is_a_clear_error(tmp_path):
 def test_every_learned_model_builds_in_the_recipe(model):
     import mbrl_arm
 
-    m = mbrl_arm.make_model(mbrl_arm.Config(model=model), dof=2)
-    assert m.name == model and m.input_dims == [0, 1]
+    from robozoo.envs import make_env
+
+    m = mbrl_arm.make_model(mbrl_arm.Config(model=model), make_env("zoo:reach-2dof"))
+    assert m.name == model and m.input_dims == [0, 1] and m.model.name == model  # inside JointLimitedDynamics
