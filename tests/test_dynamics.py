@@ -177,3 +177,31 @@ def test_svr_torch_prediction_is_sklearns(fitted):
     x = torch.randn(300, model.x_mean.shape[0])
     ours, _ = model._predict(x, with_std=False)
     assert torch.allclose(ours, model.predict_sklearn(x), atol=1e-5)
+
+
+def test_joint_limited_model_learns_the_stop_at_a_limit():
+    """Pushing a joint into its limit does not move it; the wrapped GP predicts that, the raw GP rounds it off."""
+    import numpy as np
+
+    from robozoo.agents.dynamics import JointLimitedDynamics
+
+    wrapped = JointLimitedDynamics(make_dynamics("gp", **SETTINGS["gp"]), ARM.low, ARM.high, 0.15)
+    eff = wrapped.effective_action(torch.tensor([[ARM.high[0] - 0.05, 0.0]]), torch.tensor([[1.0, -2.0]]))
+    assert torch.allclose(eff, torch.tensor([[0.05 / 0.15, -1.0]]), atol=1e-5)  # stopped by the limit; clipped to [-1, 1]
+    # 250 more transitions from states on the base joint's limits, where the stop matters
+    rng = np.random.default_rng(3)
+    q = np.stack([rng.choice([ARM.low[0], ARM.high[0]], 250), rng.uniform(ARM.low[1], ARM.high[1], 250)], -1)
+    target = ARM.fk(rng.uniform(ARM.low, ARM.high, (250, N)))[:, :3, 3]
+    obs = torch.from_numpy(np.concatenate([q, ARM.fk(q)[:, :3, 3], target], -1)).float()
+    action = torch.from_numpy(rng.uniform(-1, 1, (250, N))).float()
+    edge = TensorDict({"observation": obs, "action": action,
+                       ("next", "observation"): ArmKinematicsDynamics(ARM, 0.15).predict(obs, action)[0]}, [250])
+    train = torch.cat([TRAIN, edge])
+    wrapped.fit(train)
+    raw = make_dynamics("gp", **SETTINGS["gp"]).fit(train)
+    push = torch.zeros(50, N)
+    push[:, 0] = torch.where(obs[:50, 0] > 1.0, 1.0, -1.0)  # into the limit
+    moved = {name: (m.predict(obs[:50], push)[0][:, 0] - obs[:50, 0]).abs() for name, m in (("wrapped", wrapped), ("raw", raw))}
+    assert moved["wrapped"].max() < 2e-3, moved["wrapped"].max()  # rad; a free step is 0.15
+    assert moved["raw"].mean() > 3 * moved["wrapped"].mean()
+    assert wrapped.name == "gp" and wrapped.fitted
