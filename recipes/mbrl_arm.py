@@ -124,6 +124,8 @@ class Config(RunConfig):
     """seeds of --study"""
     study_tasks: tuple[str, ...] = ()
     """run only these tasks' cells of --study (e.g. one per process; the table lists the cells that exist)"""
+    table_only: bool = False
+    """with --study: run nothing, write the table and plot from the cells on disk"""
     torch_threads: int = 1
     """intra-op threads"""
     out: str = "runs/mbrl_arm"
@@ -302,7 +304,7 @@ def study(cfg: Config) -> dict:
                     if path.exists():
                         cells.append(json.loads(path.read_text()))
                         continue
-                    if cfg.study_tasks and task not in cfg.study_tasks:
+                    if cfg.table_only or (cfg.study_tasks and task not in cfg.study_tasks):
                         break
                     cell = dataclasses.replace(cfg, task=task, noise=noise, model=model, distill=distill, seed=seed,
                                                study=False, study_tasks=(), out=str(run_dir))
@@ -325,8 +327,39 @@ def study(cfg: Config) -> dict:
                      f"{r['ms_per_action']:.1f} | {r['wall_s']:.0f} |")
     write_text(out / "study.md", "\n".join(lines) + "\n")
     write_text(out / "study.json", json.dumps(rows, indent=2))
+    if rows:
+        plot_study(rows, out / "study.png")
     print("\n".join(lines))
-    return {"rows": rows, "table": str(out / "study.md")}
+    return {"rows": rows, "table": str(out / "study.md"), "plot": str(out / "study.png")}
+
+
+def plot_study(rows: list[dict], path: Path) -> None:
+    """Success rate vs actuation noise, one panel per task, one line per method (mean over seeds, seeds as dots)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.4), squeeze=False, sharey=True)
+    for ax, task in zip(axes[0], tasks):
+        for method in dict.fromkeys(r["method"] for r in rows):
+            mine = [r for r in rows if r["task"] == task and r["method"] == method]
+            if not mine:
+                continue
+            noise = [100 * r["noise"] for r in mine]
+            line, = ax.plot(noise, [100 * r["success_mean"] for r in mine], "o-", label=method)
+            for r in mine:
+                ax.scatter([100 * r["noise"]] * len(r["success_per_seed"]), [100 * x for x in r["success_per_seed"]],
+                           s=8, color=line.get_color(), alpha=0.4)
+        ax.set(title=task, xlabel="actuation noise (%)", ylim=(-3, 103))
+    axes[0][0].set_ylabel("test success (%)")
+    axes[0][-1].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)  # atomic: a reader never sees half a PNG
 
 
 def main(cfg: Config) -> dict:
