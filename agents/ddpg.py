@@ -185,6 +185,8 @@ class DDPGLoss(LossModule):
         q_filter: apply the BC term only where ``Q̄(s, a_D) > Q̄(s, μ(s))`` (Nair et al. 2018).
         reward_scale: the TD target uses ``reward_scale · r`` (keeps Q at O(1) for rewards like
             the Kinova task's +100/−10/−1).
+        nstep: bootstrap from the batch's n-step windows (``nstep`` entries, D4PG's n-step
+            target) instead of the one-step ``next`` entries.
         check_finite: raise a ValueError naming the non-finite batch entries when a loss is
             NaN/inf (one host sync per call).
 
@@ -229,7 +231,7 @@ class DDPGLoss(LossModule):
     out_keys = ["loss_critic", "loss_actor", "q_mean", "target_mean", "td_error", "rl_loss", "bc_loss", "q_filter_rate"]
 
     def __init__(self, actor_network: TensorDictModuleBase, critic_network: EnsembleCritic, *, gamma: float = 0.99,
-                 lambda_bc: float = 0.0, q_filter: bool = True, reward_scale: float = 1.0,
+                 lambda_bc: float = 0.0, q_filter: bool = True, reward_scale: float = 1.0, nstep: bool = False,
                  check_finite: bool = True) -> None:
         super().__init__()
         if not isinstance(critic_network, EnsembleCritic):
@@ -246,7 +248,7 @@ class DDPGLoss(LossModule):
         self.target_critic_network = deepcopy(critic_network).requires_grad_(False)
         self.gamma, self.lambda_bc, self.q_filter, self.check_finite = float(gamma), float(lambda_bc), q_filter, check_finite
         self._actor_in_key = actor_network.in_keys[0]
-        self.reward_scale = float(reward_scale)
+        self.reward_scale, self.nstep = float(reward_scale), bool(nstep)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         """No value estimator: the TD target is computed in :meth:`critic_loss`."""
@@ -277,16 +279,23 @@ class DDPGLoss(LossModule):
 
     # -- the losses --------------------------------------------------------------------------------
     def td_target(self, td: TensorDictBase) -> Tensor:
-        """``y = r + γ (1 − d) min_i Q'_i(s', μ'(s'))`` ``[B, 1]`` (no gradient)."""
+        """``y = c r + γ (1 − d) min_i Q'_i(s', μ'(s'))`` ``[B, 1]`` (no gradient).
+
+        With ``nstep``: the n-step target of D4PG (Barth-Maron et al. 2018) from the batch's
+        ``nstep`` entries (:mod:`robozoo.replay.nstep`), ``y = c R^(n) + γ^k (1 − d_k) min_i Q'_i(s_{t+k}, μ'(s_{t+k}))``.
+        """
         k = self.tensor_keys
         B = td.batch_size[0]
-        reward = self._read(td, ("next", k.reward), (B, 1))
-        not_done = ~self._read(td, ("next", k.terminated), (B, 1)).bool()
-        next_obs = self._read(td, ("next", k.observation))
+        group = "nstep" if self.nstep else "next"
+        hint = "the n-step target needs replay.nstep's entries (add_nstep / NStepWriter), or nstep=False"
+        reward = self._read(td, (group, k.reward), (B, 1), hint=hint if self.nstep else "")
+        not_done = ~self._read(td, (group, k.terminated), (B, 1), hint=hint if self.nstep else "").bool()
+        next_obs = self._read(td, (group, k.observation), hint=hint if self.nstep else "")
+        discount = self.gamma ** self._read(td, ("nstep", "steps"), (B, 1), hint=hint).to(reward.dtype) if self.nstep else self.gamma
         with torch.no_grad():
             next_action = self._act(self.target_actor_network, next_obs)  # μ'(s')
             next_q = self.target_critic_network(next_obs, next_action).min(0).values  # min_i Q'_i(s', μ'(s'))
-            return self.reward_scale * reward + self.gamma * not_done * next_q  # Lillicrap et al. 2015, Alg. 1 (c·r)
+            return self.reward_scale * reward + discount * not_done * next_q  # Lillicrap et al. 2015, Alg. 1 (c·r; γ^k)
 
     def critic_loss(self, td: TensorDictBase) -> TensorDictBase:
         """``L = (1/E) Σ_i mean_b w_b (Q_i(s_b, a_b) − y_b)²``.

@@ -12,6 +12,7 @@ Variants (the ADQN paper's future work, with Nair et al. 2018's demo terms):
 ``ddpg_demos``        ``--demos 50``: symmetric 50/50 demo/agent batches
 ``ddpg_bc``           ``--demos 50 --lambda-bc 1``: the same, plus Q-filtered BC
 ``ddpg_bc_nofilter``  the same BC term on every demo row (``--no-q-filter``)
+``ddpg_bc_nstep``     ``ddpg_bc`` with D4PG's 10-step targets (``--n-step 10``)
 ====================  ==========================================================
 
 Tasks: ``kinova`` (continuous ``zoo:kinova-reach``, judged by success rate) and ``reacher``
@@ -24,7 +25,8 @@ from __future__ import annotations
 from learning_sweep import sweep
 
 VARIANTS = {"ddpg": [], "ddpg_demos": ["--demos", "50"], "ddpg_bc": ["--demos", "50", "--lambda-bc", "1"],
-            "ddpg_bc_nofilter": ["--demos", "50", "--lambda-bc", "1", "--no-q-filter"]}
+            "ddpg_bc_nofilter": ["--demos", "50", "--lambda-bc", "1", "--no-q-filter"],
+            "ddpg_bc_nstep": ["--demos", "50", "--lambda-bc", "1", "--n-step", "10"]}
 TASKS = {"kinova": [], "reacher": ["--env", "dmc:reacher-easy", "--env-options", "max_steps=100,frame_skip=2"]}
 METRICS = {"kinova": "success_rate", "reacher": "return_mean"}
 

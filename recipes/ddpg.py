@@ -36,8 +36,9 @@ from robozoo.agents.trainer import Trainer
 from robozoo.collectors import observation_stats, prior_demos
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, parse_env_options, seed_everything
 from robozoo.envs import make_env
-from robozoo.replay import make_offline_buffer
+from robozoo.replay import episodes_to_transitions, make_offline_buffer
 from robozoo.replay.mixing import SymmetricSampler, make_online_buffer
+from robozoo.replay.nstep import NStepWriter, add_nstep
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +76,8 @@ class Config(RunConfig):
     """minibatch size"""
     gamma: float = 0.99
     """discount"""
+    n_step: int = 0
+    """n > 0: bootstrap from n-step windows (D4PG's target) on demos and agent data alike; 0: one-step (DDPG)"""
     tau: float = 0.005
     """Polyak rate of the target actor and critic"""
     lr: float = 3e-4
@@ -119,7 +122,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
                             obs_stats=obs_stats)
     reward_scale = cfg.reward_scale if cfg.reward_scale is not None else (0.01 if cfg.env == Config.env else 1.0)
     loss = DDPGLoss(actor, critic, gamma=cfg.gamma, lambda_bc=cfg.lambda_bc, q_filter=cfg.q_filter,
-                    reward_scale=reward_scale)
+                    reward_scale=reward_scale, nstep=cfg.n_step > 0)
     return actor, policy, loss, Updater(loss, utd_ratio=1, tau=cfg.tau, lr=cfg.lr)
 
 
@@ -141,13 +144,17 @@ def main(cfg: Config) -> dict:
     offline = None
     if cfg.demos != "0":
         episodes, _ = prior_demos(cfg.demos, lambda: make_env(cfg.env, **options), cfg.out, seed=cfg.seed)
-        offline = make_offline_buffer(episodes, batch_size=cfg.batch_size)
+        transitions = episodes_to_transitions(episodes)
+        if cfg.n_step > 0:
+            transitions = add_nstep(transitions, cfg.n_step, cfg.gamma)
+        offline = make_offline_buffer(transitions, batch_size=cfg.batch_size)
     obs_stats = observation_stats(eval_env, 1000) if cfg.obs_norm else None
     actor, policy, loss, updater = make_agent(cfg, env, obs_stats)
     online = make_online_buffer(cfg.total_env_steps)
     ratio = cfg.offline_ratio if offline is not None else 0.0
     sampler = SymmetricSampler(offline, online, batch_size=cfg.batch_size, offline_ratio=ratio)
-    trainer = Trainer.from_config(cfg, env, policy, updater, sampler, online, run, eval_env=eval_env, eval_policy=actor)
+    trainer = Trainer.from_config(cfg, env, policy, updater, sampler, online, run, eval_env=eval_env, eval_policy=actor,
+                                  writer=NStepWriter(cfg.n_step, cfg.gamma) if cfg.n_step > 0 else None)
     state = run.load_checkpoint() if cfg.resume else None
     if state is not None:
         trainer.load_state_dict(state)

@@ -138,6 +138,22 @@ def test_critic_target_uses_target_actor_and_target_critic_by_hand():
     torch.testing.assert_close(td["td_error"], out["td_error"])
 
 
+def test_nstep_target_bootstraps_from_the_window_by_hand():
+    """D4PG's target: y = c R^(n) + γ^k (1 − d_k) Q'(s_{t+k}, μ'(s_{t+k})), from the nstep entries only."""
+    loss = DDPGLoss(constant_actor([-0.5, 0.0]), linear_critic([1.0]), gamma=0.9, reward_scale=0.1, nstep=True)
+    set_constant_action(loss.target_actor_network, [0.5, 0.0])
+    set_linear_critic(loss.target_critic_network, [2.0], [1.0])  # Q'(·, μ'(·)) = 2
+    td = batch(3)
+    td["nstep"] = TensorDict({"reward": torch.tensor([[5.0], [1.0], [-2.0]]), "observation": torch.randn(3, OBS),
+                              "terminated": torch.tensor([[False], [True], [False]]),
+                              "steps": torch.tensor([[3], [2], [1]])}, [3])
+    expected = torch.tensor([[0.5 + 0.9 ** 3 * 2.0], [0.1], [-0.2 + 0.9 * 2.0]])
+    torch.testing.assert_close(loss.td_target(td), expected)
+    del td["nstep"]
+    with pytest.raises(KeyError, match="NStepWriter"):
+        loss.td_target(td)
+
+
 def test_two_critics_back_up_the_min_of_the_target_pair():
     loss = DDPGLoss(constant_actor([0.0, 0.0]), linear_critic([1.0, 1.0]), gamma=0.5)
     set_constant_action(loss.target_actor_network, [0.5, 0.0])
