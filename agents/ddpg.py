@@ -57,7 +57,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
 from torchrl.objectives import LossModule
 
-from .batch import TRANSITIONS_HINT, check_finite, read_key
+from .batch import TRANSITIONS_HINT, check_finite, read_bootstrap, read_key
 from .networks import EnsembleCritic, ObservationNormalizer
 
 __all__ = ["make_ddpg_actor", "make_ddpg_exploration", "DDPGLoss"]
@@ -285,13 +285,10 @@ class DDPGLoss(LossModule):
         ``nstep`` entries (:mod:`robozoo.replay.nstep`), ``y = c R^(n) + γ^k (1 − d_k) min_i Q'_i(s_{t+k}, μ'(s_{t+k}))``.
         """
         k = self.tensor_keys
-        B = td.batch_size[0]
-        group = "nstep" if self.nstep else "next"
-        hint = "the n-step target needs replay.nstep's entries (add_nstep / NStepWriter), or nstep=False"
-        reward = self._read(td, (group, k.reward), (B, 1), hint=hint if self.nstep else "")
-        not_done = ~self._read(td, (group, k.terminated), (B, 1), hint=hint if self.nstep else "").bool()
-        next_obs = self._read(td, (group, k.observation), hint=hint if self.nstep else "")
-        discount = self.gamma ** self._read(td, ("nstep", "steps"), (B, 1), hint=hint).to(reward.dtype) if self.nstep else self.gamma
+        reward, terminated, next_obs, steps = read_bootstrap(td, self._read, nstep=self.nstep, reward=k.reward,
+                                                             terminated=k.terminated, observation=k.observation)
+        not_done = ~terminated
+        discount = self.gamma if steps is None else self.gamma ** steps.to(reward.dtype)
         with torch.no_grad():
             next_action = self._act(self.target_actor_network, next_obs)  # μ'(s')
             next_q = self.target_critic_network(next_obs, next_action).min(0).values  # min_i Q'_i(s', μ'(s'))

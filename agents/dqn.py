@@ -78,7 +78,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueModule
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from .batch import check_finite, read_key
+from .batch import check_finite, read_bootstrap, read_key
 from .networks import ObservationNormalizer
 
 __all__ = ["make_qnet", "GreedyQValueModule", "AnnealedEGreedyModule", "make_dqn_policy", "large_margin_loss",
@@ -378,17 +378,10 @@ class ADQNLoss(_DiscreteLossBase):
         """
         k = self.tensor_keys
         B = td.batch_size[0]
-        if nstep:
-            hint = "the n-step term needs replay.nstep's entries (write them with add_nstep/NStepWriter, or lambda_nstep=0)"
-            reward = self._read(td, ("nstep", k.reward), (B, 1), hint=hint).reshape(B)
-            not_done = ~self._read(td, ("nstep", k.terminated), (B, 1), hint=hint).reshape(B).bool()
-            next_obs = self._read(td, ("nstep", k.observation), hint=hint)
-            steps = self._read(td, ("nstep", "steps"), (B, 1), hint=hint)
-        else:
-            reward = self._read(td, ("next", k.reward), (B, 1)).reshape(B)
-            not_done = ~self._read(td, ("next", k.terminated), (B, 1)).reshape(B).bool()
-            next_obs = self._read(td, ("next", k.observation))
-            steps = td.get(k.steps_to_next_obs, None)
+        reward, terminated, next_obs, steps = read_bootstrap(
+            td, self._read, nstep=nstep, reward=k.reward, terminated=k.terminated, observation=k.observation,
+            one_step_steps=k.steps_to_next_obs)
+        reward, not_done = reward.reshape(B), ~terminated.reshape(B)
         discount = self.gamma if steps is None else self.gamma ** steps.reshape(B).to(reward.dtype)
         with torch.no_grad():
             q_next_target = self._q_values(self.target_value_network, next_obs)  # Q'(s', ·)

@@ -444,8 +444,7 @@ class CMAESPlanner(MPCPlannerBase):
                 x, _ = _cma_package_minimize(lambda c, idx: -self._returns(obs[idx], c), mean, self.sigma, low=self._low,
                                              high=self._high, population=self.population, generations=self.optim_steps,
                                              tol=self.tol, seed=seed)
-            if x.shape[-1] != A:
-                x = x[:, :A]
+            x = x[:, :A]
             if self.escape_steps and self.escape_when == "stalled":
                 x = self._escape(obs, x)
         self._calls += 1

@@ -184,13 +184,14 @@ class Trainer:
                 self.episodes += int(done.sum())
                 metrics["train/episode_return"] = float(ep_ret[done].mean())
                 ep_ret[done] = 0.0
-            if self.env_steps >= self.warmup_steps and len(self.online):  # a writer may hold the first rows back
+            updating = self.env_steps >= self.warmup_steps and len(self.online) > 0  # a writer may hold the first rows back
+            if updating:
                 for _ in range(B):
                     out = self.updater.step(self.sampler)
             td = td_next
             if self.env_steps >= next_log:
                 next_log += self.log_every
-                if self.env_steps >= self.warmup_steps and len(self.online):
+                if updating:
                     metrics.update({k: float(v) for k, v in out.items()})
                 metrics["train/sps"] = (self.env_steps - steps0) / (time.perf_counter() - t0)
                 self.run.log(metrics, self.env_steps)

@@ -356,10 +356,8 @@ def plot_study(rows: list[dict], path: Path) -> None:
     axes[0][0].set_ylabel("test success (%)")
     axes[0][-1].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))  # a reader never sees half a PNG
     plt.close(fig)
-    tmp.replace(path)  # atomic: a reader never sees half a PNG
 
 
 def main(cfg: Config) -> dict:
