@@ -6,30 +6,34 @@
 - :mod:`robozoo.agents.rlpd`: :class:`RLPDLoss` (Ball et al. 2023) and the REDQ
   :func:`subset_min` / :func:`random_subset`.
 - :mod:`robozoo.agents.dqn`: :class:`ADQNLoss` (double DQN + DQfD large-margin loss on
-  demo rows + L2), :class:`DiscreteBCLoss` (the ADQN paper's "ANN"), ε-greedy policy,
-  :func:`pretrain` (the offline phase).
+  demo rows + L2), :class:`DiscreteBCLoss` (the ADQN paper's "ANN"), ε-greedy policy.
 - :mod:`robozoo.agents.ddpg`: :class:`DDPGLoss` (Lillicrap et al.; BC term with a Q-filter,
   Nair et al. 2018), Gaussian / OU exploration.
-- :mod:`robozoo.agents.dynamics`, :mod:`~robozoo.agents.planners`, :mod:`~robozoo.agents.distill`:
-  MBRL: learned dynamics (GP, NN, SVR), a batched CMA-ES planner behind torchrl's
-  ``MPCPlannerBase``, and actor distillation (MBRL+AN).
-- :mod:`robozoo.agents.update`: :class:`Updater` (UTD loop, Polyak targets, Adam), shared
-  by the actor-critic agents; :func:`tune_malloc` (CPU allocator setting).
+- :mod:`robozoo.agents.dynamics`, :mod:`~robozoo.agents.planners`: MBRL: learned dynamics
+  (GP, NN, SVR) and a batched CMA-ES planner behind torchrl's ``MPCPlannerBase``.
+- :mod:`robozoo.agents.loss`: :class:`RobozooLoss`, the contract every loss keeps with
+  :class:`robozoo.trainers.Updater`.
+
+No loops live here (they are in :mod:`robozoo.trainers`), and nothing here imports
+collectors, replay, common or trainers: a loss sees a TensorDict batch, nothing else.
 """
 
-from .networks import ObservationNormalizer, EnsembleCritic, EnsembleLayerNorm, EnsembleLinear, TanhGaussianNet, make_actor, tanh_normal_sample
+from .loss import RobozooLoss
+from .networks import ActorNetwork, ObservationNormalizer, EnsembleCritic, EnsembleLayerNorm, EnsembleLinear, TanhGaussianNet, make_actor, tanh_normal_sample
 from .rlpd import RLPDLoss, random_subset, subset_min
 from .dqn import (ADQNLoss, AnnealedEGreedyModule, DiscreteBCLoss, GreedyQValueModule, large_margin_loss,
-                  make_dqn_policy, make_qnet, pretrain)
+                  make_dqn_policy, make_qnet)
 from .ddpg import DDPGLoss, make_ddpg_actor, make_ddpg_exploration
 from .dynamics import (DYNAMICS_MODELS, ArmKinematicsDynamics, DynamicsModel, GPDynamics, NNDynamics, SVRDynamics,
                        arm_transitions, make_dynamics, random_transitions)
-from .planners import (ArmReward, BatchedCMAES, CMAESPlanner, DynamicsModelEnv, arm_observation_slices,
-                       cmaes_minimize, make_ik_baseline)
-from .distill import ActorNetwork, DistillResult, collect_planner_dataset, dagger_states, distill_actor, planner_labels
-from .update import Updater, soft_update_, tune_malloc
+from .planners import (ArmReward, ArmSearch, BatchedCMAES, CMAESPlanner, DynamicsModelEnv, HeldActionPolicy,
+                       arm_observation_slices, cmaes_minimize, make_arm_planner)
 
 __all__ = [
+    "RobozooLoss",
+    "HeldActionPolicy",
+    "make_arm_planner",
+    "ArmSearch",
     "EnsembleCritic",
     "ObservationNormalizer",
     "EnsembleLinear",
@@ -40,9 +44,6 @@ __all__ = [
     "RLPDLoss",
     "random_subset",
     "subset_min",
-    "Updater",
-    "soft_update_",
-    "tune_malloc",
     "make_qnet",
     "GreedyQValueModule",
     "AnnealedEGreedyModule",
@@ -50,7 +51,6 @@ __all__ = [
     "large_margin_loss",
     "ADQNLoss",
     "DiscreteBCLoss",
-    "pretrain",
     "make_ddpg_actor",
     "make_ddpg_exploration",
     "DDPGLoss",
@@ -69,11 +69,5 @@ __all__ = [
     "DynamicsModelEnv",
     "arm_observation_slices",
     "cmaes_minimize",
-    "make_ik_baseline",
     "ActorNetwork",
-    "DistillResult",
-    "collect_planner_dataset",
-    "dagger_states",
-    "distill_actor",
-    "planner_labels",
 ]

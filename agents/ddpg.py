@@ -8,7 +8,7 @@
   add noise only under ``ExplorationType.RANDOM`` (the Trainer) and project onto the action
   box; under ``DETERMINISTIC`` (evaluation) the policy is ``μ(s)``.
 - :class:`DDPGLoss`: critic, actor and target networks for the shared
-  :class:`~robozoo.agents.update.Updater`, with Nair et al.'s behaviour-cloning term and
+  :class:`~robozoo.trainers.Updater`, with Nair et al.'s behaviour-cloning term and
   Q-filter on demo rows.
 
 The critic is :class:`~robozoo.agents.networks.EnsembleCritic` with ``num_qs=1`` (DDPG) —
@@ -28,23 +28,13 @@ Losses (``E`` critic members, ``B`` rows, ``N_D`` demo rows among them):
   policy's by the current critic), normalised by ``N_D`` (Nair weight it by λ2 = 1/N_D).
   ``q_filter=False`` clones on every demo row; ``lambda_bc=0`` is plain DDPG.
 
-The demo flag: Nair et al. draw a fixed number of demo transitions per batch from a separate
-demo buffer, which is :class:`robozoo.replay.mixing.SymmetricSampler`; its ``is_offline``
-column is this loss's default ``is_demo`` key (``set_keys(is_demo="is_demo")`` for a single
-buffer whose rows carry ``replay.offline``'s ``is_demo``).
-
-Why not torchrl's ``DDPGLoss`` (0.14.1): it has no BC term or Q-filter; its target actor is
-off by default (``delay_actor=False``); it keeps online and target parameters as functional
-``TensorDictParams`` buffers, which the Updater's ``target_pairs`` (modules Polyak-averaged
-by ``named_parameters``) cannot update; it takes a TensorDict value operator instead of the
-ensemble critic; and its importance-weighted mean is ``Σ w ℓ / Σ w`` (PER: ``mean w ℓ``).
-tests/test_ddpg.py checks that this loss's critic and actor terms equal
-``torchrl.objectives.DDPGLoss(delay_actor=True)`` on the same networks.
+The demo flag is ``is_demo`` (:class:`robozoo.replay.mixing.SymmetricSampler` writes it
+for a fixed demo share per batch, as Nair et al. draw from a separate demo buffer). Why not
+torchrl's ``DDPGLoss``: docs/ARCHITECTURE.md ("Losses").
 """
 
 from __future__ import annotations
 
-from copy import deepcopy
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -55,9 +45,8 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
-from torchrl.objectives import LossModule
-
-from .batch import TRANSITIONS_HINT, check_finite, read_bootstrap, read_key
+from .batch import read_bootstrap
+from .loss import RobozooLoss
 from .networks import EnsembleCritic, ObservationNormalizer
 
 __all__ = ["make_ddpg_actor", "make_ddpg_exploration", "DDPGLoss"]
@@ -167,7 +156,7 @@ def make_ddpg_exploration(actor: TensorDictModuleBase, action_spec: Bounded | in
     return TensorDictSequential(actor, module)
 
 
-class DDPGLoss(LossModule):
+class DDPGLoss(RobozooLoss):
     """DDPG critic and actor losses, with Nair et al.'s Q-filtered behaviour cloning on demo rows.
 
     Not torchrl's ``DDPGLoss`` (see the module docstring for why).
@@ -192,12 +181,11 @@ class DDPGLoss(LossModule):
 
     Batch keys (``_AcceptedKeys``, renamed with :meth:`set_keys`): ``observation``,
     ``action`` ``[B, |A|]``, under ``next``: ``observation``, ``reward`` ``[B, 1]``,
-    ``terminated`` ``[B, 1]``; ``is_demo`` (default ``"is_offline"``, SymmetricSampler's flag;
-    needed when ``lambda_bc > 0``); optional ``priority_weight`` ``[B]``.
+    ``terminated`` ``[B, 1]``; ``is_demo`` (needed when ``lambda_bc > 0``); optional ``priority_weight`` ``[B]``.
 
     >>> loss = DDPGLoss(make_ddpg_actor(3, 2, hidden=(8,)), EnsembleCritic(3, 2, num_qs=1, hidden=8), lambda_bc=1.0)
     >>> batch = TensorDict({"observation": torch.randn(4, 3), "action": torch.rand(4, 2) * 2 - 1,
-    ...     "is_offline": torch.tensor([[True], [True], [False], [False]]), "next": {"observation": torch.randn(4, 3),
+    ...     "is_demo": torch.tensor([[True], [True], [False], [False]]), "next": {"observation": torch.randn(4, 3),
     ...     "reward": torch.ones(4, 1), "terminated": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
     >>> sorted(k for k in loss(batch).keys() if k.startswith("loss_"))
     ['loss_actor', 'loss_critic']
@@ -212,8 +200,8 @@ class DDPGLoss(LossModule):
             action: the action taken (the demo action on demo rows). Defaults to ``"action"``.
             reward: read as ``("next", reward)``. Defaults to ``"reward"``.
             terminated: true termination, read as ``("next", terminated)``. Defaults to ``"terminated"``.
-            is_demo: the bool demo flag of each row. Defaults to ``"is_offline"``
-                (:class:`~robozoo.replay.mixing.SymmetricSampler`'s column).
+            is_demo: the bool demo flag of each row (written by
+                :class:`~robozoo.replay.mixing.SymmetricSampler` and ``replay.offline``). Defaults to ``"is_demo"``.
             priority_weight: optional importance weights. Defaults to ``"priority_weight"``.
             priority: where ``|δ|`` is written into the batch. Defaults to ``"td_error"``.
         """
@@ -222,13 +210,14 @@ class DDPGLoss(LossModule):
         action: NestedKey = "action"
         reward: NestedKey = "reward"
         terminated: NestedKey = "terminated"
-        is_demo: NestedKey = "is_offline"
+        is_demo: NestedKey = "is_demo"
         priority_weight: NestedKey = "priority_weight"
         priority: NestedKey = "td_error"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     out_keys = ["loss_critic", "loss_actor", "q_mean", "target_mean", "td_error", "rl_loss", "bc_loss", "q_filter_rate"]
+    networks = {"critic": "critic_network", "actor": "actor_network"}
 
     def __init__(self, actor_network: TensorDictModuleBase, critic_network: EnsembleCritic, *, gamma: float = 0.99,
                  lambda_bc: float = 0.0, q_filter: bool = True, reward_scale: float = 1.0, nstep: bool = False,
@@ -244,38 +233,14 @@ class DDPGLoss(LossModule):
             raise ValueError(f"DDPGLoss: need 0 <= gamma <= 1 and lambda_bc >= 0, got gamma={gamma}, lambda_bc={lambda_bc}")
         self.actor_network = actor_network
         self.critic_network = critic_network
-        self.target_actor_network = deepcopy(actor_network).requires_grad_(False)
-        self.target_critic_network = deepcopy(critic_network).requires_grad_(False)
+        self._make_targets("critic_network", "actor_network")
         self.gamma, self.lambda_bc, self.q_filter, self.check_finite = float(gamma), float(lambda_bc), q_filter, check_finite
         self._actor_in_key = actor_network.in_keys[0]
         self.reward_scale, self.nstep = float(reward_scale), bool(nstep)
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        """No value estimator: the TD target is computed in :meth:`critic_loss`."""
-
-    # -- parameter groups for robozoo.agents.update.Updater --------------------------------------
-    def critic_parameters(self) -> list[nn.Parameter]:
-        """The online critic's parameters."""
-        return list(self.critic_network.parameters())
-
-    def actor_parameters(self) -> list[nn.Parameter]:
-        """The online actor's parameters."""
-        return list(self.actor_network.parameters())
-
-    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
-        """``(target, online)`` critic and actor, soft-updated by the Updater after every critic step."""
-        return [(self.target_critic_network, self.critic_network), (self.target_actor_network, self.actor_network)]
-
-    # -- helpers -----------------------------------------------------------------------------------
-    def _read(self, td: TensorDictBase, key: NestedKey, shape: tuple[int, ...] | None = None, *, hint: str = "") -> Tensor:
-        return read_key(td, key, shape, who="DDPGLoss", hint=hint or TRANSITIONS_HINT)
-
     def _act(self, actor: TensorDictModuleBase, observation: Tensor) -> Tensor:
         """``μ(s)`` ``[B, |A|]`` from a TensorDict actor."""
         return actor(TensorDict({self._actor_in_key: observation}, observation.shape[:-1])).get("action")
-
-    def _check_finite(self, loss: Tensor, td: TensorDictBase, name: str) -> None:
-        check_finite(loss, td, who="DDPGLoss", what=name)
 
     # -- the losses --------------------------------------------------------------------------------
     def td_target(self, td: TensorDictBase) -> Tensor:
@@ -308,11 +273,9 @@ class DDPGLoss(LossModule):
         y = self.td_target(td)
         q = self.critic_network(obs, action)  # [E, B, 1]
         per_sample = (q - y).square().mean(0).squeeze(-1)  # (1/E) Σ_i (Q_i − y)²  [B]
-        weight = td.get(k.priority_weight, None)
+        weight = self._weight(td, k.priority_weight, per_sample.dtype)
         if weight is not None:
-            if weight.numel() != B:
-                raise ValueError(f"DDPGLoss: {k.priority_weight!r} must be [B] = [{B}], got {list(weight.shape)}")
-            per_sample = weight.reshape(B).to(per_sample.dtype) * per_sample
+            per_sample = weight * per_sample  # w_b ℓ_b
         loss = per_sample.mean()
         if self.check_finite:
             self._check_finite(loss, td, "the critic loss")
@@ -340,11 +303,7 @@ class DDPGLoss(LossModule):
         bc_loss = torch.zeros((), dtype=rl_loss.dtype)
         q_filter_rate = torch.zeros((), dtype=rl_loss.dtype)
         if self.lambda_bc > 0:
-            flag = self._read(td, k.is_demo, hint="the BC term needs each row's demo flag (SymmetricSampler writes "
-                              "is_offline), or set lambda_bc=0 / rename with loss.set_keys(is_demo=...)")
-            if flag.numel() != B:
-                raise ValueError(f"DDPGLoss: {k.is_demo!r} must be [B] or [B, 1] = [{B}, 1], got {list(flag.shape)}")
-            is_demo = flag.reshape(B).bool()
+            is_demo = self._flag(td, k.is_demo, "the BC term needs each row's demo flag, or set lambda_bc=0")
             demo_action = self._read(td, k.action, (B, self.critic_network.action_dim))
             cloned = is_demo
             if self.q_filter:
@@ -360,9 +319,3 @@ class DDPGLoss(LossModule):
             self._check_finite(loss, td, "the actor loss")
         return TensorDict({"loss_actor": loss, "rl_loss": rl_loss.detach(), "bc_loss": bc_loss.detach(),
                            "q_filter_rate": q_filter_rate.float()}, [])
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Both losses on one batch (they touch disjoint parameters, so their sum is a valid joint objective)."""
-        out = self.critic_loss(tensordict)
-        out.update(self.actor_loss(tensordict))
-        return out

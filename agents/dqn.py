@@ -22,7 +22,7 @@ demos kept in replay. Its loss is DQfD's (Hester et al. 2018, Sec. 3)::
 - ``J_L2``: L2 regularisation of the online network, written as the explicit term
   ``(λ_L2 / 2) Σ θ²`` (DQfD: λ_L2 = 1e-5). Its gradient ``λ_L2 θ`` is exactly what
   ``torch.optim.Adam(weight_decay=λ_L2)`` adds, but the shared
-  :class:`~robozoo.agents.update.Updater` builds its optimisers without weight decay, so the
+  :class:`~robozoo.trainers.Updater` builds its optimisers without weight decay, so the
   term lives in the loss.
 
 The loss is a *per-sample* DQfD loss averaged over the whole batch:
@@ -30,41 +30,17 @@ The loss is a *per-sample* DQfD loss averaged over the whole batch:
 effective weight is therefore ``λ/2``. ``λ = 0`` (or a batch without demo rows) is plain
 double DQN; ``double_dqn=False`` is DQN's ``max_a Q'(s', a)`` target.
 
-Priorities: :meth:`ADQNLoss.critic_loss` returns the per-sample ``|δ|`` as ``td_error``
-``[B]`` and also writes it into the batch (``tensor_keys.priority``), as torchrl's losses do;
-the caller passes it to ``buffer.update_priority(index, td_error)`` (DQfD adds ε, and ε_d on
-demo rows, on the sampler side). The shared Updater only reports scalars, so with it a
-prioritised sampler updates the previous batch's priorities when it is called for the next.
-
-torchrl's n-step windows: if the batch carries torchrl's ``steps_to_next_obs`` (written by
-``torchrl.envs.MultiStepTransform`` on a replay buffer, with the summed discounted reward
-under ``next/reward`` and the window's last ``next/observation``), the bootstrap is
-discounted by ``γ^k`` per sample. The loss takes ``next/terminated`` as "the window ended in
-a termination"; in torchrl 0.14.1 ``MultiStepTransform`` leaves the done keys of step ``t``
-untouched (checked here), so a window that crosses a termination bootstraps from the
-terminal observation — produce n-step windows whose ``terminated`` is the window's, and give
-both halves of a mixed batch the key (SymmetricSampler keeps only shared keys).
-
-Target network: ``target_pairs`` for the shared Updater: soft Polyak after every critic step
-(``tau``), or DQN's hard copy every ``C`` steps with ``Updater(tau=1, target_update_period=C)``.
-
-Why not torchrl's ``DQNLoss`` (0.14.1), which has ``double_dqn=True``: (1) it has no margin
-or L2 term and computes everything in one ``forward``; (2) its target parameters are
-functional buffers (``TensorDictParams``), not a module the Updater's ``target_pairs`` can
-Polyak-average; (3) its priority is ``δ²`` (DQfD/PER use ``|δ|``) and its weighted reduction
-is ``Σ w ℓ / Σ w``, so scaling every weight changes nothing (PER: ``mean w ℓ``); (4) with a
-one-hot action space its greedy action is ``Q == max Q`` as an int mask, so on ties it is
-multi-hot — an invalid env action, and a double-DQN target that *sums* the tied values.
-tests/test_dqn.py checks that this loss's TD part equals ``DQNLoss(double_dqn=True)`` where
-no ties occur. The greedy policy reuses torchrl's ``QValueModule`` (with a single-argmax
-one-hot) and ``EGreedyModule``.
+Priorities: :meth:`ADQNLoss.critic_loss` returns the per-sample ``|δ|`` as ``td_error`` ``[B]``
+(also written into the batch, as torchrl's losses do) for ``buffer.update_priority``. The
+target network is a hard copy every ``C`` critic steps (``Updater(tau=1, target_update_period=C)``)
+or Polyak-averaged. Why not torchrl's ``DQNLoss``, and how torchrl's n-step windows read:
+docs/ARCHITECTURE.md ("Losses").
 """
 
 from __future__ import annotations
 
-from copy import deepcopy
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -75,14 +51,14 @@ from torch import Tensor, nn
 from torchrl.data import OneHot, TensorSpec
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP, EGreedyModule, QValueModule
-from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from .batch import check_finite, read_bootstrap, read_key
+from .batch import read_bootstrap
+from .loss import RobozooLoss
 from .networks import ObservationNormalizer
 
 __all__ = ["make_qnet", "GreedyQValueModule", "AnnealedEGreedyModule", "make_dqn_policy", "large_margin_loss",
-           "ADQNLoss", "DiscreteBCLoss", "pretrain"]
+           "ADQNLoss", "DiscreteBCLoss"]
 
 
 def make_qnet(observation_dim: int, num_actions: int, *, hidden: Sequence[int] = (128, 128),
@@ -141,7 +117,7 @@ class AnnealedEGreedyModule(EGreedyModule):
     """torchrl's :class:`~torchrl.modules.EGreedyModule` that anneals ``ε`` itself, once per acting call.
 
     torchrl leaves the call to ``step(frames)`` to the training loop; the shared
-    :class:`~robozoo.agents.trainer.Trainer` has no hook for exploration schedules, so this
+    :class:`~robozoo.trainers.Trainer` has no hook for exploration schedules, so this
     module steps ``ε`` by the number of env slots in the TensorDict every time it explores
     (``ExplorationType.RANDOM``, as the Trainer acts). Under ``DETERMINISTIC`` (evaluation)
     it neither explores nor anneals. ``ε`` falls linearly from ``eps_init`` to ``eps_end``
@@ -229,21 +205,13 @@ def large_margin_loss(q: Tensor, expert_action: Tensor, margin: float = 0.8) -> 
     return (q + loss_margin).max(-1).values - q.gather(-1, idx).squeeze(-1)  # max_a [Q(s,a) + l(a_E,a)] − Q(s,a_E)
 
 
-class _DiscreteLossBase(LossModule):
-    """Batch reading and checks shared by :class:`ADQNLoss` and :class:`DiscreteBCLoss`."""
+class _DiscreteLossBase(RobozooLoss):
+    """The Q-network reads shared by :class:`ADQNLoss` and :class:`DiscreteBCLoss`."""
 
     value_network: nn.Module
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        """No value estimator: targets are computed in the loss."""
-
-    def critic_parameters(self) -> list[nn.Parameter]:
-        """The online Q-network's parameters (the Updater's "critic" optimiser steps them)."""
-        return list(self.value_network.parameters())
-
-    def _read(self, td: TensorDictBase, key: NestedKey, shape: tuple[int, ...] | None = None, *,
-              hint: str = "") -> Tensor:
-        return read_key(td, key, shape, who=type(self).__name__, hint=hint or "rename with loss.set_keys(...)")
+    networks = {"critic": "value_network"}
+    missing_key_hint = "rename with loss.set_keys(...)"
+    networks_hint = "the Q-network's parameters or outputs"
 
     def _q_values(self, network: nn.Module, observation: Tensor) -> Tensor:
         q = network(observation)
@@ -264,16 +232,6 @@ class _DiscreteLossBase(LossModule):
             raise ValueError(f"{type(self).__name__}: {self.tensor_keys.action!r} must be one-hot (exactly one 1 per "
                              "row, zeros elsewhere); got rows that are not, e.g. multi-hot or NaN")
         return action.argmax(-1)
-
-    def _flag(self, td: TensorDictBase, key: NestedKey, what: str) -> Tensor:
-        B = td.batch_size[0]
-        flag = self._read(td, key, hint=f"{what}; rename with loss.set_keys(is_demo=...)")
-        if flag.numel() != B:
-            raise ValueError(f"{type(self).__name__}: {key!r} must be [B] or [B, 1] = [{B}, 1], got {list(flag.shape)}")
-        return flag.reshape(B).bool()
-
-    def _check_finite(self, loss: Tensor, td: TensorDictBase) -> None:
-        check_finite(loss, td, who=type(self).__name__, networks="the Q-network's parameters or outputs")
 
 
 class ADQNLoss(_DiscreteLossBase):
@@ -359,15 +317,11 @@ class ADQNLoss(_DiscreteLossBase):
         if loss_function not in ("l2", "smooth_l1"):
             raise ValueError(f"ADQNLoss: loss_function must be 'l2' or 'smooth_l1', got {loss_function!r}")
         self.value_network = value_network
-        self.target_value_network = deepcopy(value_network).requires_grad_(False)
+        self._make_targets("value_network")
         self.gamma, self.double_dqn, self.loss_function = float(gamma), double_dqn, loss_function
         self.lambda_margin, self.margin, self.lambda_l2 = float(lambda_margin), float(margin), float(lambda_l2)
         self.lambda_nstep = float(lambda_nstep)
         self.check_finite, self.reward_scale = check_finite, float(reward_scale)
-
-    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
-        """``(target, online)`` Q-networks, soft-updated by the Updater after every critic step."""
-        return [(self.target_value_network, self.value_network)]
 
     def td_target(self, td: TensorDictBase, *, nstep: bool = False) -> Tensor:
         """``y = c r + γ^k (1 − d) Q'(s', argmax_a Q(s', a))`` ``[B]`` (no gradient).
@@ -417,11 +371,7 @@ class ADQNLoss(_DiscreteLossBase):
         a = self._action_index(td, q_all.shape[-1])
         q = q_all.gather(-1, a.unsqueeze(-1)).squeeze(-1)  # Q(s, a)
         y = self.td_target(td)
-        weight = td.get(k.priority_weight, None)
-        if weight is not None:
-            if weight.numel() != B:
-                raise ValueError(f"ADQNLoss: {k.priority_weight!r} must be [B] = [{B}], got {list(weight.shape)}")
-            weight = weight.reshape(B).to(q.dtype)
+        weight = self._weight(td, k.priority_weight, q.dtype)
         td_loss = self._weighted(distance_loss(q, y, self.loss_function), weight)  # J_DQ = mean_b w_b ℓ(Q(s, a) − y)
         loss = td_loss
         nstep_loss = torch.zeros((), dtype=q.dtype)
@@ -448,17 +398,13 @@ class ADQNLoss(_DiscreteLossBase):
                            "l2_loss": l2.detach(), "q_mean": q.detach().mean(), "target_mean": y.mean(),
                            "demo_fraction": demo_fraction, "td_error": td_error}, [])
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """:meth:`critic_loss` (the only part: DQN has no actor)."""
-        return self.critic_loss(tensordict)
-
 
 class DiscreteBCLoss(_DiscreteLossBase):
     """The behaviour-cloning baseline (the ADQN paper's "ANN"): cross-entropy of ``Q(s, ·)`` as logits on demo actions.
 
     ``L = −(1/N_D) Σ_{demo rows} log softmax(Q(s, ·))[a_E]``, non-demo rows masked out. It
     exposes ``critic_loss``/``critic_parameters``/``target_pairs`` (no target) so the same
-    :class:`~robozoo.agents.update.Updater` and :func:`pretrain` drive it; the Q-network it
+    :class:`~robozoo.trainers.Updater` and :func:`pretrain` drive it; the Q-network it
     trains is the one :func:`make_dqn_policy` acts with (the greedy action is the argmax logit).
 
     Args:
@@ -501,10 +447,6 @@ class DiscreteBCLoss(_DiscreteLossBase):
         self.value_network = value_network
         self.check_finite = check_finite
 
-    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
-        """No target network."""
-        return []
-
     def critic_loss(self, td: TensorDictBase) -> TensorDictBase:
         """Cross-entropy on the demo rows; returns ``loss_critic`` and the detached greedy ``accuracy`` on them."""
         k = self.tensor_keys
@@ -518,46 +460,3 @@ class DiscreteBCLoss(_DiscreteLossBase):
             self._check_finite(loss, td)
         accuracy = ((logits.detach().argmax(-1) == a) & is_demo).sum() / n_demo
         return TensorDict({"loss_critic": loss, "accuracy": accuracy.float()}, [])
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """:meth:`critic_loss`."""
-        return self.critic_loss(tensordict)
-
-
-def pretrain(updater, sample: Callable[[], TensorDictBase], num_steps: int, *, demo_only: bool = True) -> dict[str, Tensor]:
-    """Offline pre-training: ``num_steps`` gradient steps of the updater's own loss on demo batches.
-
-    ADQN/DQfD pre-train the Q-network on the demos alone before any env step (with the same
-    loss and target updates as online), then keep training online. Each step is one
-    ``updater.critic_step`` (with its Polyak target update) and, for actor-critic losses, one
-    ``actor_step`` every ``updater.actor_every`` steps, so the same call pre-trains DDPG + BC.
-    The Updater's optimiser state carries on into online training.
-
-    Args:
-        updater: a :class:`~robozoo.agents.update.Updater` around the loss.
-        sample: returns one demo minibatch per call (e.g.
-            ``SymmetricSampler(demos, None, offline_ratio=1.0, flag_key="is_demo")``).
-        num_steps: gradient steps.
-        demo_only: check that every row's demo flag (the loss's ``tensor_keys.is_demo``) is set.
-
-    Returns:
-        the last step's metrics, keyed as :meth:`Updater.step` keys them (``loss/critic``, ...).
-    """
-    if num_steps < 1:
-        raise ValueError(f"pretrain: num_steps must be >= 1, got {num_steps}")
-    loss_module = updater.loss_module
-    flag_key = getattr(getattr(loss_module, "tensor_keys", None), "is_demo", None)
-    out: TensorDictBase | None = None
-    for i in range(num_steps):
-        td = sample()
-        if demo_only and flag_key is not None:
-            flag = td.get(flag_key, None)
-            if flag is None or not bool(flag.all()):
-                got = "no such key" if flag is None else f"{int((~flag.bool()).sum())} of {flag.numel()} rows are not demos"
-                raise ValueError(f"pretrain: expected demo-only batches flagged by {flag_key!r}, got {got}; sample the "
-                                 "demo buffer alone (or pass demo_only=False)")
-        out = updater.critic_step(td)
-        if updater.actor_optimizer is not None and (i + 1) % updater.actor_every == 0:
-            out.update(updater.actor_step(td))
-    return {(f"loss/{k[5:]}" if k.startswith("loss_") else f"train/{k}"): v
-            for k, v in out.items() if isinstance(v, Tensor) and v.dim() == 0}

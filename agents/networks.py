@@ -31,7 +31,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
 __all__ = ["ObservationNormalizer", "EnsembleLinear", "EnsembleLayerNorm", "EnsembleCritic", "TanhGaussianNet", "make_actor",
-           "tanh_normal_sample", "actor_bounds"]
+           "tanh_normal_sample", "actor_bounds", "ActorNetwork"]
 
 _LOG2 = math.log(2.0)
 
@@ -480,3 +480,38 @@ def actor_bounds(actor: ProbabilisticActor) -> tuple[Tensor | None, Tensor | Non
     if bool((low == -1).all()) and bool((high == 1).all()):
         return None, None
     return low, high
+
+
+class ActorNetwork(nn.Module):
+    """MLP actor ``a = mid + half · tanh(f((s − μ_s)/σ_s))`` bounded to ``[low, high]``.
+
+    Args:
+        observation_dim, action_dim: sizes.
+        hidden: hidden layer sizes (ReLU).
+        low, high: the action box (scalars or ``[A]``).
+        obs_mean, obs_std: input standardisation (default 0, 1; :func:`distill_actor` sets them
+            from the data, so the module is self-contained).
+    """
+
+    def __init__(self, observation_dim: int, action_dim: int, *, hidden: Sequence[int] = (256, 256),
+                 low: float | Tensor = -1.0, high: float | Tensor = 1.0, obs_mean: Tensor | None = None,
+                 obs_std: Tensor | None = None) -> None:
+        super().__init__()
+        sizes = [observation_dim, *hidden]
+        layers: list[nn.Module] = []
+        for i, o in zip(sizes[:-1], sizes[1:]):
+            layers += [nn.Linear(i, o), nn.ReLU()]
+        self.net = nn.Sequential(*layers, nn.Linear(sizes[-1], action_dim))
+        low_t = torch.as_tensor(low, dtype=torch.float32).expand(action_dim)
+        high_t = torch.as_tensor(high, dtype=torch.float32).expand(action_dim)
+        self.register_buffer("action_mid", (high_t + low_t) / 2)
+        self.register_buffer("action_half", (high_t - low_t) / 2)
+        self.register_buffer("obs_mean", torch.zeros(observation_dim) if obs_mean is None else obs_mean.float().clone())
+        self.register_buffer("obs_std", torch.ones(observation_dim) if obs_std is None else obs_std.float().clone())
+        self.observation_dim = observation_dim
+
+    def forward(self, observation: Tensor) -> Tensor:
+        if observation.shape[-1] != self.observation_dim:
+            raise ValueError(f"ActorNetwork: expected observation [..., {self.observation_dim}], got {list(observation.shape)}")
+        z = self.net((observation.float() - self.obs_mean) / self.obs_std)
+        return self.action_mid + self.action_half * torch.tanh(z)

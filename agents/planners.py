@@ -8,15 +8,15 @@
 - :func:`cmaes_minimize` / :class:`BatchedCMAES`: (μ/μ_w, λ)-CMA-ES (Hansen 2016, "The
   CMA Evolution Strategy: A Tutorial", Fig. 6 / App. A), written in torch and batched over
   independent problems, so one planner call plans for every env of a batched env (and
-  labels a whole set of states for :mod:`robozoo.agents.distill`) with one model call per
+  labels a whole set of states for :mod:`robozoo.trainers.distill`) with one model call per
   generation. The ``cma`` package (``backend="cma"``) runs the same search through pycma's
   ask/tell, one ``CMAEvolutionStrategy`` per problem stepped in lockstep; it is kept to
   check the torch version against and measured in ``benchmarks/mbrl_planning.py``.
 - :class:`CMAESPlanner`: a :class:`torchrl.modules.planners.MPCPlannerBase`: searches the
   ``H·|A|`` action sequence maximising the predicted return over ``H`` steps (``H = 1``: the
   thesis' one-step search) and returns its first action.
-- :func:`make_ik_baseline`: the analytic-IK controller for the zoo arms
-  (:class:`robozoo.collectors.experts.zoo.ZooReachExpert`, :meth:`ArmKinematics.ik`).
+- :class:`HeldActionPolicy`, :class:`ArmSearch`, :func:`make_arm_planner`: a zoo arm's search
+  as the MBRL recipe runs it (one held action per plan, acted on for several steps).
 
 >>> from robozoo.agents.dynamics import ArmKinematicsDynamics
 >>> from robozoo.envs import make_env
@@ -30,6 +30,7 @@ torch.Size([2])
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable, Literal
 
 import numpy as np
@@ -54,7 +55,8 @@ __all__ = [
     "BatchedCMAES",
     "cmaes_minimize",
     "CMAESPlanner",
-    "make_ik_baseline",
+    "ArmSearch",
+    "make_arm_planner",
     "zero_value_estimator",
 ]
 
@@ -541,20 +543,57 @@ def zero_value_estimator(observation_dim: int, *, gamma: float = 1.0, lmbda: flo
     return TDLambdaEstimator(gamma=gamma, lmbda=lmbda, value_network=ValueOperator(zero, in_keys=["observation"]))
 
 
-def make_ik_baseline(env: EnvBase) -> TensorDictModule:
-    """The analytic-IK controller of a ``zoo:reach-<N>dof`` env (the model-free baseline of the MBRL study).
+@dataclass(frozen=True)
+class ArmSearch:
+    """The action search of a zoo arm's MBRL agent (:func:`make_arm_planner`); recipes/mbrl_arm.py's flags."""
 
-    Steps towards :meth:`ArmKinematics.ik`'s joint solution, ``a = clip((q* − q)/max_delta, −1, 1)``
-    (:class:`robozoo.collectors.experts.zoo.ZooReachExpert`).
+    planner: Literal["cmaes", "cem", "mppi"] = "cmaes"
+    """action search on the model (cem/mppi: torchrl's planners on the same model env)"""
+    hold_steps: int | None = None
+    """R, steps the searched action is held for; None: enough to cross the widest joint range at full speed"""
+    max_hold: int = 8
+    """the most steps one held-action plan is acted on before planning again (HeldActionPolicy); 1: every step"""
+    horizon: int = 1
+    """H, action-sequence length of the search (CEM/MPPI need H >= 1 too)"""
+    optim_steps: int = 10
+    """search iterations per action (CMA-ES generations, CEM/MPPI steps)"""
+    population: int = 16
+    """candidates per iteration"""
+    sigma: float = 1.0
+    """CMA-ES's initial step size (action units; the box is [-1, 1])"""
+    escape_tol: float = 1e-4
+    """the held path's score is its closest predicted approach less this per step (metres), so sooner wins ties"""
 
-    >>> from robozoo.envs import make_env
-    >>> make_ik_baseline(make_env("zoo:reach-4dof")).arm.dof
-    4
+
+def make_arm_planner(env: EnvBase, model_env: DynamicsModelEnv, search: ArmSearch = ArmSearch(), *, seed: int = 0):
+    """The action search ``search`` of a zoo arm's MBRL agent on ``model_env``.
+
+    ``cmaes``: CMA-ES over one action held for ``R = hold_steps`` steps, scored by the held
+    path's closest predicted approach, acted on for up to ``max_hold`` steps
+    (:class:`HeldActionPolicy`); ``cem`` / ``mppi``: torchrl's planners on the same model env
+    (MPPI with ``V ≡ 0``).
+
+    Returns:
+        ``(acting, planner)``: the policy that acts, and the planner that labels states (distillation).
     """
-    from ..collectors.experts.zoo import ZooReachExpert
+    s = search
+    if s.planner == "cmaes":
+        arm = env.arm
+        hold = s.hold_steps if s.hold_steps is not None else math.ceil(max(arm.high - arm.low) / env.max_delta)
+        planner = CMAESPlanner(model_env, planning_horizon=s.horizon, optim_steps=s.optim_steps, population=s.population,
+                               sigma=s.sigma, escape_steps=hold, escape_tol=s.escape_tol,
+                               escape_when="always" if hold else "stalled", seed=seed)
+        return (HeldActionPolicy(planner, s.max_hold) if hold and s.max_hold > 1 else planner), planner
+    from torchrl.modules.planners import CEMPlanner, MPPIPlanner
 
-    arm = getattr(env, "arm", None)
-    if arm is None:
-        raise ValueError(f"make_ik_baseline: {getattr(env, 'spec', type(env).__name__)!r} is not a zoo arm; the IK "
-                         "baseline needs a zoo:reach-<N>dof env (it reads env.arm and env.max_delta)")
-    return ZooReachExpert(arm, env.max_delta)
+    top_k = max(2, s.population // 8)
+    if s.planner == "cem":
+        planner = CEMPlanner(model_env, planning_horizon=s.horizon, optim_steps=s.optim_steps,
+                             num_candidates=s.population, top_k=top_k)
+    elif s.planner == "mppi":
+        value = zero_value_estimator(env.observation_spec["observation"].shape[-1])  # V = 0: the predicted return alone
+        planner = MPPIPlanner(model_env, value, temperature=50.0, planning_horizon=s.horizon, optim_steps=s.optim_steps,
+                              num_candidates=s.population, top_k=top_k)
+    else:
+        raise ValueError(f"make_arm_planner: planner must be 'cmaes', 'cem' or 'mppi', got {s.planner!r}")
+    return planner, planner

@@ -13,7 +13,7 @@ Algorithms and Applications"). It follows the reference implementation
 
 :class:`RLPDLoss` exposes the three parts separately (:meth:`~RLPDLoss.critic_loss`,
 :meth:`~RLPDLoss.actor_loss`, :meth:`~RLPDLoss.alpha_loss`) so the update step
-(:class:`robozoo.agents.update.Updater`) can take ``G`` critic steps and then one actor
+(:class:`robozoo.trainers.Updater`) can take ``G`` critic steps and then one actor
 and one temperature step. torchrl's ``REDQLoss`` does not fit as is: it always backs up
 the entropy, clamps α, uses smooth-L1 and computes all parts in one forward.
 """
@@ -21,7 +21,6 @@ the entropy, clamps α, uses smooth-L1 and computes all parts in one forward.
 from __future__ import annotations
 
 import math
-from copy import deepcopy
 from dataclasses import dataclass
 
 import torch
@@ -29,9 +28,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
-from torchrl.objectives import LossModule
-
-from .batch import TRANSITIONS_HINT, read_key
+from .loss import RobozooLoss
 from .networks import EnsembleCritic, actor_bounds, tanh_normal_sample
 
 __all__ = ["RLPDLoss", "random_subset", "subset_min"]
@@ -70,7 +67,7 @@ def subset_min(q: Tensor, num_min_qs: int, generator: torch.Generator | None = N
     return q.index_select(0, random_subset(q.shape[0], num_min_qs, generator)).min(0).values
 
 
-class RLPDLoss(LossModule):
+class RLPDLoss(RobozooLoss):
     """RLPD / SAC losses over a batched critic ensemble.
 
     Args:
@@ -130,6 +127,7 @@ class RLPDLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     out_keys = ["loss_critic", "loss_actor", "loss_alpha", "alpha", "entropy", "q_mean", "target_mean"]
+    networks = {"critic": "critic_network", "actor": "actor_network"}
 
     def __init__(self, actor_network: ProbabilisticTensorDictSequential, critic_network: EnsembleCritic, *,
                  num_min_qs: int = 2, gamma: float = 0.99, backup_entropy: bool = True,
@@ -145,7 +143,7 @@ class RLPDLoss(LossModule):
             raise ValueError(f"RLPDLoss: alpha_init must be > 0, got {alpha_init}")
         self.actor_network = actor_network
         self.critic_network = critic_network
-        self.target_critic_network = deepcopy(critic_network).requires_grad_(False)
+        self._make_targets("critic_network")
         low, high = actor_bounds(actor_network)
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
@@ -160,30 +158,10 @@ class RLPDLoss(LossModule):
                   and list(first.out_keys) == ["loc", "scale"])
         self._actor_net = (first.module,) if direct else ()  # a tuple: not registered twice as a submodule
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        """No value estimator: the TD target is computed in :meth:`critic_loss`."""
-
     @property
     def alpha(self) -> Tensor:
         """The temperature ``α = exp(log_alpha)``, detached."""
         return self.log_alpha.detach().exp()
-
-    # -- parameter groups for robozoo.agents.update.Updater --------------------------------------
-    def critic_parameters(self) -> list[nn.Parameter]:
-        """The online critic ensemble's parameters (the ``G`` critic steps)."""
-        return list(self.critic_network.parameters())
-
-    def actor_parameters(self) -> list[nn.Parameter]:
-        """The policy's parameters (one actor step per env step)."""
-        return list(self.actor_network.parameters())
-
-    def alpha_parameters(self) -> list[nn.Parameter]:
-        """``[log_alpha]`` (one temperature step per env step)."""
-        return [self.log_alpha]
-
-    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
-        """``(target, online)`` modules soft-updated after every critic step."""
-        return [(self.target_critic_network, self.critic_network)]
 
     # -- the policy ------------------------------------------------------------------------------
     def _policy(self, observation: Tensor) -> tuple[Tensor, Tensor]:
@@ -194,9 +172,6 @@ class RLPDLoss(LossModule):
             params = self.actor_network.get_dist_params(TensorDict({self._actor_in_key: observation}, observation.shape[:-1]))
             loc, scale = params.get("loc"), params.get("scale")
         return tanh_normal_sample(loc, scale, low=self.action_low, high=self.action_high, generator=self.generator)
-
-    def _read(self, td: TensorDictBase, key: NestedKey, shape: tuple[int, ...] | None = None) -> Tensor:
-        return read_key(td, key, shape, who="RLPDLoss", hint=TRANSITIONS_HINT)
 
     # -- the three losses ------------------------------------------------------------------------
     def td_target(self, td: TensorDictBase) -> Tensor:
@@ -265,15 +240,3 @@ class RLPDLoss(LossModule):
         entropy = -log_prob.detach().mean()
         loss = self.log_alpha.exp() * (entropy - self.target_entropy)  # α (H − H̄)
         return TensorDict({"loss_alpha": loss, "alpha": self.alpha}, [])
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """All three losses on one batch (for a single optimiser over ``loss.parameters()``).
-
-        The critic and actor parts touch disjoint parameters (the target has no gradient;
-        the actor part uses detached critic parameters), so the sum of the ``loss_*`` entries
-        is a valid joint objective.
-        """
-        out = self.critic_loss(tensordict)
-        out.update(self.actor_loss(tensordict))
-        out.update(self.alpha_loss(tensordict))
-        return out

@@ -33,7 +33,7 @@ import torch  # noqa: E402
 from torchrl.envs import InitTracker, TransformedEnv  # noqa: E402
 
 from robozoo.agents.dynamics import GPDynamics, random_transitions  # noqa: E402
-from robozoo.agents.planners import CMAESPlanner, DynamicsModelEnv  # noqa: E402
+from robozoo.agents.planners import ArmSearch, CMAESPlanner, DynamicsModelEnv, make_arm_planner  # noqa: E402
 from robozoo.collectors import evaluate  # noqa: E402
 from robozoo.envs import make_env  # noqa: E402
 
@@ -81,16 +81,13 @@ def planning(name: str, transitions: int, iterations: int, calls: int, seed: int
 
 def held_search(name: str, model, seed: int, calls: int) -> dict:
     """The recipe's held-action search on ``model``: per plan, and per action in the loop (CPU ms)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-    import mbrl_arm
-
-    cfg = mbrl_arm.Config(task=f"zoo:{name}", seed=seed)
-    env = TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs), InitTracker())
-    acting, planner = mbrl_arm.make_planner(cfg, env, DynamicsModelEnv.from_env(env, model))
+    search = ArmSearch()  # recipes/mbrl_arm.py's defaults
+    env = TransformedEnv(make_env(f"zoo:{name}", num_envs=10), InitTracker())
+    acting, planner = make_arm_planner(env, DynamicsModelEnv.from_env(env, model), search, seed=seed)
     env.set_seed(seed)
     td = env.reset()
-    out = {"R": planner.escape_steps, "population": cfg.population, "generations": cfg.optim_steps,
-           "max_hold": cfg.max_hold, "ms_per_plan_batch10": _timed(lambda: planner(td.clone()), max(calls // 4, 2))}
+    out = {"R": planner.escape_steps, "population": search.population, "generations": search.optim_steps,
+           "max_hold": search.max_hold, "ms_per_plan_batch10": _timed(lambda: planner(td.clone()), max(calls // 4, 2))}
     c, actions = time.process_time(), 0
 
     def counted(t):

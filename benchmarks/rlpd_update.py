@@ -51,7 +51,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from robozoo.agents import EnsembleCritic, RLPDLoss, Updater, make_actor, tanh_normal_sample, tune_malloc
+from robozoo.agents import EnsembleCritic, RLPDLoss, make_actor, tanh_normal_sample
+from robozoo.trainers import Updater, tune_malloc
 from robozoo.replay import SymmetricSampler, make_offline_buffer, make_online_buffer
 
 E, Z, B, H, OBS, ACT, G = 10, 2, 256, 256, 17, 6, 20

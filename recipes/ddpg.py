@@ -13,36 +13,29 @@ DDPG + BC         ``--demos 50 --lambda-bc 1``: the same batches plus Nair et al
                   Q-filtered behaviour-cloning term on the demo rows
 ================  =========================================================================
 
-The agent: deterministic tanh actor and one critic (256 × 256 ReLU), target networks
-Polyak-averaged (τ = 0.005), Gaussian (σ = 0.1) or Ornstein–Uhlenbeck exploration, 1,000
-uniformly random warm-up steps, one critic and one actor step per env step, all through the
-shared Updater and Trainer. ``--env-options`` go to the env (on the default env:
-``actions=continuous``, the continuous-Δxyz variant of the Kinova task).
+The agent: deterministic tanh actor and critic, Polyak-averaged targets, Gaussian or
+Ornstein–Uhlenbeck exploration, one critic and one actor step per env step.
+``--env-options`` go to the env (on the default env: ``actions=continuous``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
-import time
 from typing import Literal
 
-import torch
 from torchrl.envs import InitTracker, TransformedEnv
 
-from robozoo.agents import EnsembleCritic, Updater
-from robozoo.agents.ddpg import DDPGLoss, make_ddpg_actor, make_ddpg_exploration
-from robozoo.agents.trainer import Trainer
-from robozoo.collectors import observation_stats, prior_demos
-from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, parse_env_options, seed_everything
+from robozoo.agents import DDPGLoss, EnsembleCritic, make_ddpg_actor, make_ddpg_exploration
+from robozoo.common import apply_smoke, parse_config, parse_env_options
 from robozoo.envs import make_env
-from robozoo.replay import episodes_to_transitions, make_offline_buffer
+from robozoo.replay import make_offline_buffer
 from robozoo.replay.mixing import SymmetricSampler, make_online_buffer
-from robozoo.replay.nstep import NStepWriter, add_nstep
+from robozoo.trainers import OffPolicyConfig, OffPolicyRun, Updater
 
 
 @dataclasses.dataclass(frozen=True)
-class Config(RunConfig):
+class Config(OffPolicyConfig):
     """DDPG and its demo variants; every choice is a flag."""
 
     env: str = "zoo:kinova-reach"
@@ -51,7 +44,6 @@ class Config(RunConfig):
     """env options as key=value pairs, e.g. 'max_steps=200,frame_skip=4'; None: 'actions=continuous' on the
     default env, none on any other"""
     demos: str = "0"
-    """demonstrations: 0 (plain DDPG), a number of scripted demos to generate (DIR/prior.hdf5) or an HDF5 path"""
     offline_ratio: float = 0.5
     """fraction of every batch drawn from the demos (with --demos); Nair et al. draw a fixed share per batch too"""
     lambda_bc: float = 0.0
@@ -66,38 +58,14 @@ class Config(RunConfig):
     """width of the actor's and critic's two hidden layers"""
     layernorm: bool = False
     """LayerNorm in the critic (off: the paper's plain MLP)"""
-    critics: int = 1
+    num_qs: int = 1
     """critic ensemble size; 2 gives TD3's clipped double-Q target min(Q'_1, Q'_2) (Fujimoto et al. 2018)"""
-    obs_norm: bool = True
-    """standardise observations with the mean/std of 1,000 random-policy env steps"""
     reward_scale: float | None = None
     """the TD target uses reward_scale * r; None: 0.01 on the default env (its +100/-10/-1 rewards), 1 otherwise"""
-    batch_size: int = 256
-    """minibatch size"""
-    gamma: float = 0.99
-    """discount"""
     n_step: int = 0
     """n > 0: bootstrap from n-step windows (D4PG's target) on demos and agent data alike; 0: one-step (DDPG)"""
     tau: float = 0.005
     """Polyak rate of the target actor and critic"""
-    lr: float = 3e-4
-    """Adam learning rate of actor and critic"""
-    total_env_steps: int = 20_000
-    """online env steps"""
-    warmup_steps: int = 1000
-    """uniformly random actions before the first update (the same for every variant)"""
-    eval_every: int = 1000
-    """env steps between evaluations"""
-    eval_episodes: int = 20
-    """episodes per evaluation (deterministic actor)"""
-    eval_envs: int = 10
-    """evaluation envs stepped together"""
-    checkpoint_every: int = 5000
-    """env steps between checkpoints"""
-    log_every: int = 1000
-    """env steps between train/ and loss/ metrics"""
-    torch_threads: int = 1
-    """intra-op threads"""
     out: str = "runs/ddpg"
 
 
@@ -118,7 +86,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
     obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     actor = make_ddpg_actor(obs_dim, env.action_spec, hidden=(cfg.hidden, cfg.hidden), obs_stats=obs_stats)
     policy = make_ddpg_exploration(actor, env.action_spec, noise=cfg.noise, sigma=cfg.sigma)
-    critic = EnsembleCritic(obs_dim, act_dim, num_qs=cfg.critics, hidden=cfg.hidden, depth=2, layernorm=cfg.layernorm,
+    critic = EnsembleCritic(obs_dim, act_dim, num_qs=cfg.num_qs, hidden=cfg.hidden, depth=2, layernorm=cfg.layernorm,
                             obs_stats=obs_stats)
     reward_scale = cfg.reward_scale if cfg.reward_scale is not None else (0.01 if cfg.env == Config.env else 1.0)
     loss = DDPGLoss(actor, critic, gamma=cfg.gamma, lambda_bc=cfg.lambda_bc, q_filter=cfg.q_filter,
@@ -131,44 +99,16 @@ def main(cfg: Config) -> dict:
     cfg = apply_smoke(cfg, SMOKE)  # the smoke budget, except where a flag was given explicitly
     if cfg.lambda_bc > 0 and cfg.demos == "0":
         raise ValueError("--lambda-bc > 0 clones demonstrations: give --demos N or --demos PATH as well")
-    seed_everything(cfg.seed)
-    torch.set_num_threads(cfg.torch_threads)
-    t0 = time.perf_counter()
-    run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.total_env_steps, logger=cfg.logger, resume=cfg.resume)
     options = task_options(cfg)
-    env, eval_env = make_env(cfg.env, **options), make_env(cfg.env, num_envs=cfg.eval_envs, **options)
-    env.set_seed(cfg.seed)
-    eval_env.set_seed(cfg.seed + 1)
+    run = OffPolicyRun(cfg, lambda **extra: make_env(cfg.env, **options, **extra), n_step=cfg.n_step)
     if cfg.noise == "ou":  # the OU process restarts at every episode start, which InitTracker marks (is_init)
-        env = TransformedEnv(env, InitTracker())
-    offline = None
-    if cfg.demos != "0":
-        episodes, _ = prior_demos(cfg.demos, lambda: make_env(cfg.env, **options), cfg.out, seed=cfg.seed)
-        transitions = episodes_to_transitions(episodes)
-        if cfg.n_step > 0:
-            transitions = add_nstep(transitions, cfg.n_step, cfg.gamma)
-        offline = make_offline_buffer(transitions, batch_size=cfg.batch_size)
-    obs_stats = observation_stats(eval_env, 1000) if cfg.obs_norm else None
-    actor, policy, loss, updater = make_agent(cfg, env, obs_stats)
+        run.env = TransformedEnv(run.env, InitTracker())
+    offline = make_offline_buffer(run.demos, batch_size=cfg.batch_size) if run.demos is not None else None
+    actor, policy, loss, updater = make_agent(cfg, run.env, run.obs_stats)
     online = make_online_buffer(cfg.total_env_steps)
-    ratio = cfg.offline_ratio if offline is not None else 0.0
-    sampler = SymmetricSampler(offline, online, batch_size=cfg.batch_size, offline_ratio=ratio)
-    trainer = Trainer.from_config(cfg, env, policy, updater, sampler, online, run, eval_env=eval_env, eval_policy=actor,
-                                  writer=NStepWriter(cfg.n_step, cfg.gamma) if cfg.n_step > 0 else None)
-    state = run.load_checkpoint() if cfg.resume else None
-    if state is not None:
-        trainer.load_state_dict(state)
-    final = trainer.train()
-    summary = {
-        "success_rate": final["success_rate"], "return_mean": final["return_mean"], "env_steps": trainer.env_steps,
-        "wall_s": time.perf_counter() - t0, "demo_transitions": 0 if offline is None else len(offline),
-        "eval_history": trainer.history,
-    }
-    paths = run.finish(summary)
-    rate = "n/a" if final["success_rate"] is None else f"{final['success_rate']:.0%}"
-    print(f"DDPG on {cfg.env}: final success rate {rate} after {trainer.env_steps} env steps ({summary['wall_s']:.0f} s)")
-    print(f"run folder: {cfg.out}  plot: {paths['learning_curve']}")
-    return summary
+    sampler = SymmetricSampler(offline, online, batch_size=cfg.batch_size,
+                               offline_ratio=cfg.offline_ratio if offline is not None else 0.0)
+    return run.train("DDPG", policy, updater, sampler, online, eval_policy=actor)
 
 
 if __name__ == "__main__":

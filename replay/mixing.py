@@ -77,12 +77,12 @@ class SymmetricSampler:
     >>> online = make_online_buffer(100)
     >>> _ = online.extend(TensorDict({"observation": torch.zeros(3, 2)}, [3]))
     >>> batch = SymmetricSampler(offline, online, batch_size=8)()
-    >>> batch.batch_size, batch["is_offline"].squeeze(-1).tolist()
+    >>> batch.batch_size, batch["is_demo"].squeeze(-1).tolist()
     (torch.Size([8]), [True, True, True, True, False, False, False, False])
     """
 
     def __init__(self, offline: ReplayBuffer | None, online: ReplayBuffer | None, *, batch_size: int = 256,
-                 offline_ratio: float = 0.5, keys: Sequence[NestedKey] | None = None, flag_key: NestedKey = "is_offline",
+                 offline_ratio: float = 0.5, keys: Sequence[NestedKey] | None = None, flag_key: NestedKey = "is_demo",
                  generator: torch.Generator | None = None) -> None:
         self.n_offline, self.n_online = symmetric_split(batch_size, offline_ratio)
         for name, buffer, n in (("offline", offline, self.n_offline), ("online", online, self.n_online)):

@@ -691,6 +691,11 @@ class DemoPrioritizedReplayBuffer(TensorDictReplayBuffer):
         if self.priority_key in data.keys(True, True):
             self.update_priority(data.get("index"), data.get(self.priority_key))
 
+    def on_critic_step(self, batch: TensorDictBase, out: TensorDictBase) -> None:
+        """The Updater's hook: the loss's ``|δ|`` (``out[priority_key]``) becomes the sampled rows' priority
+        (DQfD adds ``ε_a``, and ``ε_d`` on demos, in the sampler)."""
+        self.update_priority(batch.get("index"), out.get(self.priority_key))
+
 
 def seed_demos(buffer: ReplayBuffer, demos: TensorDictBase | Sequence[TensorDictBase] | ReplayBuffer, *,
                keys: Sequence[NestedKey] | None = None) -> ReplayBuffer:

@@ -10,9 +10,9 @@ from torch import nn
 from torchrl.data import Bounded, OneHot
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from robozoo.agents import EnsembleCritic, Updater
+from robozoo.agents import EnsembleCritic
 from robozoo.agents.ddpg import DDPGLoss, make_ddpg_actor, make_ddpg_exploration
-from robozoo.agents.dqn import pretrain
+from robozoo.trainers import Updater, pretrain
 
 torch.set_num_threads(1)
 OBS, ACT = 3, 2
@@ -23,7 +23,7 @@ def batch(B=6, seed=0, *, demo=None, terminated=None, low=-1.0, high=1.0):
     term = torch.zeros(B, 1, dtype=torch.bool) if terminated is None else torch.tensor(terminated).reshape(B, 1)
     flag = torch.zeros(B, 1, dtype=torch.bool) if demo is None else torch.tensor(demo).reshape(B, 1)
     return TensorDict({"observation": torch.randn(B, OBS, generator=g),
-                       "action": torch.rand(B, ACT, generator=g) * (high - low) + low, "is_offline": flag,
+                       "action": torch.rand(B, ACT, generator=g) * (high - low) + low, "is_demo": flag,
                        "next": {"observation": torch.randn(B, OBS, generator=g), "reward": torch.randn(B, 1, generator=g),
                                 "terminated": term}}, [B])
 
@@ -227,18 +227,18 @@ def test_q_filter_masks_bc_to_demo_rows_where_the_demo_action_is_better():
     assert all(p.grad is None for p in loss.critic_network.parameters())  # the actor step leaves the critic alone
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.actor_network.parameters())
     plain = DDPGLoss(constant_actor([0.5, 0.0]), linear_critic([1.0]))  # λ_BC = 0: plain DDPG, no flag needed
-    assert plain.actor_loss(td.exclude("is_offline"))["bc_loss"].item() == 0.0
+    assert plain.actor_loss(td.exclude("is_demo"))["bc_loss"].item() == 0.0
 
 
 def test_demo_flag_key_defaults_to_the_symmetric_sampler_column():
     from robozoo.replay.mixing import SymmetricSampler, make_online_buffer
 
     demos, online = make_online_buffer(16), make_online_buffer(16)
-    demos.extend(batch(8, seed=1).exclude("is_offline"))
-    online.extend(batch(8, seed=2).exclude("is_offline"))
+    demos.extend(batch(8, seed=1).exclude("is_demo"))
+    online.extend(batch(8, seed=2).exclude("is_demo"))
     td = SymmetricSampler(demos, online, batch_size=8)()
     loss = DDPGLoss(constant_actor([0.0, 0.0]), linear_critic([1.0]), lambda_bc=1.0, q_filter=False)
-    assert loss.tensor_keys.is_demo == "is_offline"
+    assert loss.tensor_keys.is_demo == "is_demo"
     out = loss.actor_loss(td)
     bc = (td["action"][:4] ** 2).sum(-1).mean()  # μ = 0: the 4 offline rows' ‖a‖²
     assert out["bc_loss"].item() == pytest.approx(bc.item(), rel=1e-5)
@@ -293,7 +293,7 @@ def test_bc_pretraining_on_demos_imitates_them():
     torch.manual_seed(0)
     n = 512
     s = torch.rand(n, 1) * 1.6 - 0.8
-    demos = TensorDict({"observation": s, "action": -s, "is_offline": torch.ones(n, 1, dtype=torch.bool),
+    demos = TensorDict({"observation": s, "action": -s, "is_demo": torch.ones(n, 1, dtype=torch.bool),
                         "next": {"observation": s, "reward": torch.zeros(n, 1), "terminated": torch.ones(n, 1, dtype=torch.bool)}}, [n])
     actor = make_ddpg_actor(1, 1, hidden=(64, 64))
     updater = Updater(DDPGLoss(actor, EnsembleCritic(1, 1, num_qs=1, hidden=16), lambda_bc=10.0, q_filter=False), utd_ratio=1, lr=1e-3)
@@ -313,8 +313,8 @@ def test_bad_inputs_raise_clear_errors():
         loss.critic_loss(batch(4).exclude("action"))
     with pytest.raises(KeyError, match=r"lacks \W*next\W+terminated\W"):
         loss.critic_loss(batch(4).exclude(("next", "terminated")))
-    with pytest.raises(KeyError, match=r"lacks \W*is_offline\W.*lambda_bc=0"):
-        loss.actor_loss(batch(4).exclude("is_offline"))
+    with pytest.raises(KeyError, match=r"lacks \W*is_demo\W.*lambda_bc=0"):
+        loss.actor_loss(batch(4).exclude("is_demo"))
     with pytest.raises(ValueError, match=r"'action' must have shape \[4, 2\], got \[4, 3\]"):
         loss.critic_loss(batch(4).set("action", torch.zeros(4, 3)))
     td = batch(4)

@@ -12,9 +12,9 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, OneHot, Unboun
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from robozoo.agents import Updater
 from robozoo.agents.dqn import (ADQNLoss, DiscreteBCLoss, GreedyQValueModule, large_margin_loss, make_dqn_policy,
-                                make_qnet, pretrain)
+                                make_qnet)
+from robozoo.trainers import Updater, pretrain
 
 torch.set_num_threads(1)
 OBS, N = 3, 4
@@ -269,7 +269,7 @@ class ContextualBandit(EnvBase):
 
 def test_dqn_solves_a_contextual_bandit_through_the_shared_trainer(tmp_path):
     """Policy + ADQNLoss + Updater + Trainer + evaluate (run_episodes) end to end, unchanged."""
-    from robozoo.agents.trainer import Trainer
+    from robozoo.trainers import Trainer
     from robozoo.collectors import evaluate
     from robozoo.common import RunConfig, RunOutputs
     from robozoo.replay.mixing import SymmetricSampler, make_online_buffer

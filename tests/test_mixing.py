@@ -54,8 +54,8 @@ def test_every_batch_has_the_exact_split_and_flags(B, r):
         assert b.batch_size == (B,)
         source = b["observation"][:, 0]
         assert int((source == 1.0).sum()) == n_off and int((source == 0.0).sum()) == n_on
-        assert torch.equal(b["is_offline"].squeeze(-1), source == 1.0)
-        assert b["is_offline"].shape == (B, 1) and b["is_offline"].dtype == torch.bool
+        assert torch.equal(b["is_demo"].squeeze(-1), source == 1.0)
+        assert b["is_demo"].shape == (B, 1) and b["is_demo"].dtype == torch.bool
 
 
 def test_tiny_online_buffer_still_fills_its_half_with_replacement():
@@ -64,7 +64,7 @@ def test_tiny_online_buffer_still_fills_its_half_with_replacement():
     sampler = SymmetricSampler(make_offline_buffer(transitions(500, 1.0)), online, batch_size=256)
     for _ in range(5):
         b = sampler()
-        online_rows = b["observation"][~b["is_offline"].squeeze(-1), 0]
+        online_rows = b["observation"][~b["is_demo"].squeeze(-1), 0]
         assert online_rows.numel() == 128
         assert set(online_rows.tolist()) <= {5.0, 6.0, 7.0}
     assert len(set(online_rows.tolist())) == 3  # with replacement: all three show up among 128 draws
@@ -84,9 +84,9 @@ def test_empty_buffer_errors_name_the_buffer_and_the_fix():
 def test_ratio_zero_is_online_only_and_one_is_offline_only():
     offline, online = make_offline_buffer(transitions(10, 1.0)), online_buffer(10, 0.0)
     sac = SymmetricSampler(None, online, batch_size=16, offline_ratio=0.0)()
-    assert bool((sac["observation"] == 0.0).all()) and not bool(sac["is_offline"].any())
+    assert bool((sac["observation"] == 0.0).all()) and not bool(sac["is_demo"].any())
     off = SymmetricSampler(offline, None, batch_size=16, offline_ratio=1.0)()
-    assert bool((off["observation"] == 1.0).all()) and bool(off["is_offline"].all())
+    assert bool((off["observation"] == 1.0).all()) and bool(off["is_demo"].all())
     # an empty online buffer is fine when it is not needed
     assert SymmetricSampler(offline, online_buffer(0), batch_size=4, offline_ratio=1.0)().batch_size == (4,)
 
@@ -95,9 +95,9 @@ def test_batch_keeps_the_keys_both_halves_have():
     offline = make_offline_buffer(transitions(10, 1.0, demo=True))  # has is_demo / episode
     b = SymmetricSampler(offline, online_buffer(10), batch_size=8)()
     keys = {k if isinstance(k, tuple) else (k,) for k in b.keys(True, True)}
-    assert keys == set(TRANSITION_KEYS) | {("is_offline",)}  # is_demo / episode are offline-only
+    assert keys == set(TRANSITION_KEYS) | {("is_demo",)}  # is_demo / episode are offline-only
     chosen = SymmetricSampler(offline, online_buffer(10), batch_size=8, keys=["observation"])()
-    assert set(chosen.keys()) == {"observation", "is_offline"}
+    assert set(chosen.keys()) == {"observation", "is_demo"}
 
 
 def test_generator_makes_batches_reproducible():

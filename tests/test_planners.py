@@ -8,7 +8,6 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules.planners import CEMPlanner, MPPIPlanner
 
-from robozoo.agents.distill import collect_planner_dataset, distill_actor, planner_labels
 from robozoo.agents.dynamics import ArmKinematicsDynamics, GPDynamics, random_transitions
 from robozoo.agents.planners import (
     ArmReward,
@@ -16,12 +15,12 @@ from robozoo.agents.planners import (
     CMAESPlanner,
     DynamicsModelEnv,
     cmaes_minimize,
-    make_ik_baseline,
     zero_value_estimator,
 )
-from robozoo.collectors import evaluate, run_episodes
+from robozoo.collectors import evaluate, make_ik_baseline, run_episodes
 from robozoo.envs import make_env
 from robozoo.envs.zoo_arm import ARMS
+from robozoo.trainers import collect_planner_dataset, distill_actor, planner_labels
 
 torch.set_num_threads(1)
 

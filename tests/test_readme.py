@@ -14,7 +14,7 @@ def test_readme_examples_run(tmp_path, monkeypatch, capsys):
     namespace: dict = {}
     for code in blocks:
         exec(compile(code, "README.md", "exec"), namespace)
-    assert namespace["sampler"]()["is_offline"].sum() == 128
+    assert namespace["sampler"]()["is_demo"].sum() == 128
     assert set(namespace["metrics"]) >= {"loss/critic", "loss/actor", "loss/alpha"}
     assert "'success_rate': 1.0" in capsys.readouterr().out
     assert (tmp_path / "demos.hdf5").exists()

@@ -28,7 +28,6 @@ def test_demo_recipe_smoke(tmp_path):
 
 
 def test_demo_recipe_importable():
-    sys.path.insert(0, str(ROOT / "recipes"))
-    import demo
+    from robozoo.recipes import demo
 
     assert demo.Config().env == "zoo:reach-2dof" and callable(demo.main)

@@ -10,8 +10,9 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from robozoo.agents import (EnsembleCritic, EnsembleLayerNorm, EnsembleLinear, RLPDLoss, Updater, make_actor,
-                            random_subset, subset_min, tanh_normal_sample)
+from robozoo.agents import (EnsembleCritic, EnsembleLayerNorm, EnsembleLinear, RLPDLoss, make_actor, random_subset,
+                            subset_min, tanh_normal_sample)
+from robozoo.trainers import Updater
 
 OBS, ACT = 3, 2
 
@@ -397,7 +398,7 @@ def test_rlpd_learns_a_contextual_bandit():
     the deterministic policy must learn a ~= s (a uniform random policy is ~0.5 off per dim)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from robozoo.agents import Updater
+    from robozoo.trainers import Updater
 
     torch.manual_seed(0)
     actor = make_actor(2, 2, hidden=(64, 64))

@@ -21,7 +21,7 @@ def test_rlpd_smoke_writes_run_outputs_and_resumes(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env_steps"] == 150 and 0.0 <= summary["success_rate"] <= 1.0
-    assert summary["config"]["utd"] == 4 and summary["prior_transitions"] > 0
+    assert summary["config"]["utd_ratio"] == 4 and summary["demo_transitions"] > 0
     for name in ("config.json", "metrics.csv", "learning_curve.png", "checkpoint.pt", "prior.hdf5"):
         assert (out / name).exists(), name
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
@@ -38,13 +38,12 @@ def test_rlpd_smoke_writes_run_outputs_and_resumes(tmp_path):
 
 def test_rlpd_presets_build(tmp_path):
     """SAC (r = 0), SACfD (seeded buffer) and the no-LayerNorm ablation build and take an update."""
-    sys.path.insert(0, str(ROOT / "recipes"))
-    import rlpd
+    from robozoo.recipes import rlpd
     from robozoo.replay import make_offline_buffer
     from robozoo.replay.mixing import make_online_buffer
 
     env = rlpd.make_task(rlpd.Config())
-    cfg = rlpd.Config(ensemble=3, hidden=16, utd=2, batch_size=8, layernorm=False)
+    cfg = rlpd.Config(num_qs=3, hidden=16, utd_ratio=2, batch_size=8, layernorm=False)
     actor, loss, updater = rlpd.make_agent(cfg, env)
     assert loss.critic_network.norms is None
     from robozoo.collectors import collect_demos, make_expert
@@ -62,8 +61,7 @@ def test_rlpd_presets_build(tmp_path):
 
 
 def test_default_task_options_apply_to_the_default_env_only():
-    sys.path.insert(0, str(ROOT / "recipes"))
-    import rlpd
+    from robozoo.recipes import rlpd
 
     default = rlpd.make_task(rlpd.Config())
     assert (default.tolerance, default.max_steps, default.sparse) == (0.02, 25, True)
@@ -75,8 +73,7 @@ def test_default_task_options_apply_to_the_default_env_only():
 
 def test_rlpd_smoke_beats_the_random_policy(tmp_path):
     """The --smoke budget (1,000 env steps, ~20 s) learns: success well above a uniform random policy's."""
-    sys.path.insert(0, str(ROOT / "recipes"))
-    import rlpd
+    from robozoo.recipes import rlpd
     from robozoo.collectors import evaluate, random_policy
 
     env = rlpd.make_task(rlpd.Config(), num_envs=10)

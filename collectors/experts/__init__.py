@@ -15,9 +15,9 @@ __all__ = ["make_expert", "EXPERTS"]
 
 
 def _zoo(env):
-    from .zoo import ZooReachExpert
+    from .zoo import make_ik_baseline
 
-    return ZooReachExpert(env.arm, env.max_delta)
+    return make_ik_baseline(env)
 
 
 def _kinova(env):

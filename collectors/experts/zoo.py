@@ -10,10 +10,11 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
 
 from ...envs.zoo_arm import ARMS, ArmKinematics
 
-__all__ = ["ZooReachExpert"]
+__all__ = ["ZooReachExpert", "make_ik_baseline"]
 
 
 class ZooReachExpert(TensorDictModuleBase):
@@ -47,3 +48,20 @@ class ZooReachExpert(TensorDictModuleBase):
         action = np.clip((q_star - q) / self.max_delta, -1.0, 1.0)
         tensordict.set("action", torch.from_numpy(action).to(obs.device, torch.float32))
         return tensordict
+
+
+def make_ik_baseline(env: EnvBase) -> ZooReachExpert:
+    """The analytic-IK controller of a ``zoo:reach-<N>dof`` env (the model-free baseline of the MBRL study).
+
+    Steps towards :meth:`ArmKinematics.ik`'s joint solution, ``a = clip((q* − q)/max_delta, −1, 1)``
+    (:class:`ZooReachExpert`).
+
+    >>> from robozoo.envs import make_env
+    >>> make_ik_baseline(make_env("zoo:reach-4dof")).arm.dof
+    4
+    """
+    arm = getattr(env, "arm", None)
+    if arm is None:
+        raise ValueError(f"make_ik_baseline: {getattr(env, 'spec', type(env).__name__)!r} is not a zoo arm; the IK "
+                         "baseline needs a zoo:reach-<N>dof env (it reads env.arm and env.max_delta)")
+    return ZooReachExpert(arm, env.max_delta)

@@ -7,9 +7,8 @@ pairs answers in one forward pass. The steps, one function each:
 1. :func:`collect_planner_dataset`: run the planner in the env (its own state distribution,
    via :func:`robozoo.collectors.run_episodes`) and keep ``(observation, action)``; optionally
    add states drawn by env resets (coverage).
-2. :func:`planner_labels`: label any further states with the planner (e.g. the states the
-   actor itself visits: DAgger, Ross et al. 2011, :func:`dagger_states`).
-3. :func:`distill_actor`: fit the MLP (:class:`ActorNetwork`: input standardisation, tanh
+2. :func:`planner_labels`: label any further states with the planner.
+3. :func:`distill_actor`: fit the MLP (:class:`~robozoo.agents.ActorNetwork`: input standardisation, tanh
    squashed to the action box) by mean-squared error; returns a ``TensorDictModule`` policy
    (``observation -> action``) that :func:`robozoo.collectors.evaluate` runs like any other.
 
@@ -28,45 +27,13 @@ from typing import Callable, Sequence
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
-from torch import Tensor, nn
+from torch import Tensor
 from torchrl.envs import EnvBase
 
-__all__ = ["ActorNetwork", "DistillResult", "planner_labels", "collect_planner_dataset", "dagger_states", "distill_actor"]
+from ..agents.networks import ActorNetwork
+from ..collectors.rollout import run_episodes
 
-
-class ActorNetwork(nn.Module):
-    """MLP actor ``a = mid + half · tanh(f((s − μ_s)/σ_s))`` bounded to ``[low, high]``.
-
-    Args:
-        observation_dim, action_dim: sizes.
-        hidden: hidden layer sizes (ReLU).
-        low, high: the action box (scalars or ``[A]``).
-        obs_mean, obs_std: input standardisation (default 0, 1; :func:`distill_actor` sets them
-            from the data, so the module is self-contained).
-    """
-
-    def __init__(self, observation_dim: int, action_dim: int, *, hidden: Sequence[int] = (256, 256),
-                 low: float | Tensor = -1.0, high: float | Tensor = 1.0, obs_mean: Tensor | None = None,
-                 obs_std: Tensor | None = None) -> None:
-        super().__init__()
-        sizes = [observation_dim, *hidden]
-        layers: list[nn.Module] = []
-        for i, o in zip(sizes[:-1], sizes[1:]):
-            layers += [nn.Linear(i, o), nn.ReLU()]
-        self.net = nn.Sequential(*layers, nn.Linear(sizes[-1], action_dim))
-        low_t = torch.as_tensor(low, dtype=torch.float32).expand(action_dim)
-        high_t = torch.as_tensor(high, dtype=torch.float32).expand(action_dim)
-        self.register_buffer("action_mid", (high_t + low_t) / 2)
-        self.register_buffer("action_half", (high_t - low_t) / 2)
-        self.register_buffer("obs_mean", torch.zeros(observation_dim) if obs_mean is None else obs_mean.float().clone())
-        self.register_buffer("obs_std", torch.ones(observation_dim) if obs_std is None else obs_std.float().clone())
-        self.observation_dim = observation_dim
-
-    def forward(self, observation: Tensor) -> Tensor:
-        if observation.shape[-1] != self.observation_dim:
-            raise ValueError(f"ActorNetwork: expected observation [..., {self.observation_dim}], got {list(observation.shape)}")
-        z = self.net((observation.float() - self.obs_mean) / self.obs_std)
-        return self.action_mid + self.action_half * torch.tanh(z)
+__all__ = ["DistillResult", "planner_labels", "collect_planner_dataset", "distill_actor"]
 
 
 @dataclass
@@ -116,8 +83,6 @@ def collect_planner_dataset(env: EnvBase, planner: Callable[[TensorDictBase], Te
     Returns:
         batch ``[N]`` with ``observation [N, D]`` and ``action [N, A]``.
     """
-    from ..collectors.rollout import run_episodes
-
     steps = [ep.steps.select("observation", "action") for ep in run_episodes(env, acting or planner, episodes, keep_steps=True,
                                                                               max_env_steps=max_env_steps)]
     data = torch.cat(steps) if steps else None
@@ -131,15 +96,6 @@ def collect_planner_dataset(env: EnvBase, planner: Callable[[TensorDictBase], Te
     if data is None:
         raise ValueError("collect_planner_dataset: episodes=0 and reset_states=0 give no data; ask for at least one")
     return data
-
-
-def dagger_states(env: EnvBase, actor: Callable[[TensorDictBase], TensorDictBase], episodes: int, *,
-                  max_env_steps: int | None = 1_000_000) -> Tensor:
-    """The observations ``[N, D]`` the (distilled) actor visits in ``episodes`` episodes (DAgger's next states)."""
-    from ..collectors.rollout import run_episodes
-
-    return torch.cat([ep.steps.get("observation") for ep in run_episodes(env, actor, episodes, keep_steps=True,
-                                                                          max_env_steps=max_env_steps)])
 
 
 def distill_actor(dataset: TensorDictBase, *, hidden: Sequence[int] = (256, 256), steps: int = 3000,

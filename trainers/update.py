@@ -1,30 +1,13 @@
-"""The shared update step: UTD loop, soft target updates and optimisers for actor-critic losses.
+"""The shared update step: the update-to-data loop, soft target updates and optimisers.
 
-One :class:`Updater` serves every off-policy agent whose LossModule splits into parts:
-
-============================  ===============================================================
-``critic_loss(td)``           TensorDict with ``loss_critic`` (required)
-``critic_parameters()``       the parameters the critic optimiser steps (required)
-``target_pairs()``            ``[(target_module, online_module), ...]`` soft-updated after
-                              every ``target_update_period``-th critic step (may be empty)
-``actor_loss(td)``            TensorDict with ``loss_actor`` (optional: DQN/ADQN have none)
-``actor_parameters()``        (optional)
-``alpha_loss(td)``            TensorDict with ``loss_alpha`` (optional: SAC/RLPD only)
-``alpha_parameters()``        (optional)
-============================  ===============================================================
-
-Per env step (:meth:`Updater.step`): ``G`` critic steps on ``G`` distinct minibatches,
-each followed by a Polyak update ``θ' ← (1 − τ) θ' + τ θ`` (one ``torch._foreach_lerp_``
-over all target tensors); then one actor step and one temperature step on the last
-minibatch (Ball et al. 2023, Alg. 1). Every other scalar a loss returns is reported too.
-
+One :class:`Updater` serves every robozoo loss (:class:`robozoo.agents.RobozooLoss`, whose
+module docstring lists the parts it calls). Per env step (:meth:`Updater.step`): ``G``
+critic steps on ``G`` distinct minibatches, each followed by a Polyak update
+``θ' ← (1 − τ) θ' + τ θ`` (one ``torch._foreach_lerp_`` over all target tensors); then one
+actor step and one temperature step on the last minibatch (Ball et al. 2023, Alg. 1).
 DQN's hard target update (Mnih et al. 2015: copy every ``C`` steps) is ``tau=1,
 target_update_period=C``; ``on_critic_step(batch, out)`` runs after every critic step, e.g.
 to write the loss's ``td_error`` back as priorities (Schaul et al. 2016).
-
-CPU speed notes (measured by ``benchmarks/rlpd_update.py``): Adam runs ``fused=True`` by
-default; :func:`tune_malloc` stops glibc from returning freed activation buffers to the
-OS, which otherwise page-faults every multi-MB activation on every step.
 """
 
 from __future__ import annotations
@@ -37,7 +20,9 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor, nn
 
-__all__ = ["Updater", "soft_update_", "tune_malloc"]
+from ..agents.loss import RobozooLoss
+
+__all__ = ["Updater", "metric_names", "soft_update_", "tune_malloc"]
 
 AdamImpl = Literal["fused", "foreach", "single"]
 
@@ -47,16 +32,18 @@ def soft_update_(targets: list[Tensor], sources: list[Tensor], tau: float) -> No
     torch._foreach_lerp_(targets, sources, tau)
 
 
+def metric_names(out: TensorDictBase) -> dict[str, Tensor]:
+    """A loss TensorDict's scalars under robozoo's metric names: ``loss_x`` -> ``loss/x``, others -> ``train/<name>``."""
+    return {(f"loss/{k[5:]}" if k.startswith("loss_") else f"train/{k}"): v
+            for k, v in out.items() if isinstance(v, Tensor) and v.dim() == 0}
+
+
 def tune_malloc(mmap_threshold: int = 1 << 30, trim_threshold: int = (1 << 31) - 1) -> bool:
     """Keep freed memory in the process (glibc ``mallopt``), so big tensors are not page-faulted again.
 
-    PyTorch's CPU allocator calls ``malloc``/``free`` for every tensor. glibc serves blocks
-    above its mmap threshold with fresh ``mmap`` pages and trims the heap on free, so each
-    multi-MB activation of the critic ensemble (``[E, B, 256]`` floats = 2.6 MB) is zero-filled
-    by page faults on every step — about 2x the cost of the elementwise op that writes it.
-    Raising both thresholds is what ``MALLOC_MMAP_THRESHOLD_``/``MALLOC_TRIM_THRESHOLD_`` (or
-    jemalloc/tcmalloc, which PyTorch's CPU tuning guide recommends) would do. It affects the
-    whole process; call it once at start-up.
+    Raises glibc's mmap and trim thresholds, as ``MALLOC_MMAP_THRESHOLD_`` /
+    ``MALLOC_TRIM_THRESHOLD_`` would (why: docs/ARCHITECTURE.md, "Performance notes"). It
+    affects the whole process; call it once at start-up.
 
     Returns:
         ``True`` if applied; ``False`` where libc has no ``mallopt`` (not glibc).
@@ -77,17 +64,11 @@ def _adam(params: list[nn.Parameter], lr: float, impl: AdamImpl) -> torch.optim.
     return torch.optim.Adam(params, lr=lr, **options[impl])
 
 
-def _parts(module: nn.Module, name: str) -> list[nn.Parameter]:
-    get = getattr(module, f"{name}_parameters", None)
-    return [p for p in get() if p.requires_grad] if get is not None else []
-
-
 class Updater:
     """Optimisers, target networks and the update-to-data loop of an actor-critic LossModule.
 
     Args:
-        loss_module: a LossModule with the parts listed in this module's docstring
-            (e.g. :class:`robozoo.agents.rlpd.RLPDLoss`).
+        loss_module: a :class:`~robozoo.agents.RobozooLoss` (e.g. :class:`robozoo.agents.RLPDLoss`).
 
     Keyword Args:
         utd_ratio: ``G``, critic steps per :meth:`step` (RLPD: 20; SAC: 1).
@@ -98,9 +79,7 @@ class Updater:
             (multi-tensor) or ``"single"`` (per-tensor loop).
         actor_every: take the actor and temperature steps every this many :meth:`step` calls
             (1 for SAC/RLPD; DDPG/TD3-style delays use more).
-        compile: wrap the critic loss and the actor loss in ``torch.compile`` (off by default:
-            warm-up takes tens of seconds on 2 cores; see ``benchmarks/rlpd_update.py`` for
-            what it buys).
+        compile: wrap the critic loss and the actor loss in ``torch.compile`` (off by default).
         target_update_period: update the targets after every this many critic steps (1:
             Polyak after each, as SAC/RLPD/DDPG; DQN's hard copy every ``C`` steps is
             ``tau=1, target_update_period=C``).
@@ -124,14 +103,14 @@ class Updater:
     ['loss/actor', 'loss/alpha', 'loss/critic', 'train/alpha', 'train/entropy', 'train/q_mean', 'train/target_mean']
     """
 
-    def __init__(self, loss_module: nn.Module, *, utd_ratio: int = 20, tau: float = 0.005, lr: float = 3e-4,
+    def __init__(self, loss_module: RobozooLoss, *, utd_ratio: int = 20, tau: float = 0.005, lr: float = 3e-4,
                  critic_lr: float | None = None, actor_lr: float | None = None, alpha_lr: float | None = None,
                  adam_impl: AdamImpl = "fused", actor_every: int = 1, compile: bool = False,
                  target_update_period: int = 1,
                  on_critic_step: Callable[[TensorDictBase, TensorDictBase], None] | None = None) -> None:
-        if not hasattr(loss_module, "critic_loss"):
-            raise TypeError(f"Updater: {type(loss_module).__name__} has no critic_loss(td); the loss must expose "
-                            "critic_loss/critic_parameters (and optionally actor_loss/alpha_loss), see robozoo.agents.update")
+        if not isinstance(loss_module, RobozooLoss):
+            raise TypeError(f"Updater: {type(loss_module).__name__} is not a robozoo.agents.RobozooLoss; subclass it and "
+                            "define critic_loss (and actor_loss / alpha_loss), see robozoo.agents.loss")
         if utd_ratio < 1 or actor_every < 1 or target_update_period < 1:
             raise ValueError(f"Updater: utd_ratio, actor_every and target_update_period must be >= 1, got {utd_ratio}, "
                              f"{actor_every} and {target_update_period}")
@@ -139,30 +118,26 @@ class Updater:
             raise ValueError(f"Updater: tau must be in (0, 1], got {tau}")
         self.loss_module, self.utd_ratio, self.tau, self.actor_every = loss_module, utd_ratio, tau, actor_every
         self.target_update_period, self.on_critic_step = target_update_period, on_critic_step
-        self.num_critic_steps = 0
-        critic_params = _parts(loss_module, "critic")
-        if not critic_params:
-            raise ValueError(f"Updater: {type(loss_module).__name__}.critic_parameters() gave no trainable parameters")
-        self.critic_optimizer = _adam(critic_params, critic_lr or lr, adam_impl)
-        actor_params = _parts(loss_module, "actor") if hasattr(loss_module, "actor_loss") else []
-        alpha_params = _parts(loss_module, "alpha") if hasattr(loss_module, "alpha_loss") else []
-        self.actor_optimizer = _adam(actor_params, actor_lr or lr, adam_impl) if actor_params else None
+        self.num_steps, self.num_critic_steps = 0, 0
+        groups = loss_module.parameter_groups()
+        if not groups["critic"]:
+            raise ValueError(f"Updater: {type(loss_module).__name__} has no trainable critic parameters")
+        self.critic_optimizer = _adam(groups["critic"], critic_lr or lr, adam_impl)
+        self.actor_optimizer = _adam(groups["actor"], actor_lr or lr, adam_impl) if groups["actor"] else None
         alpha_impl = "foreach" if adam_impl == "fused" else adam_impl  # one scalar: nothing to fuse
-        self.alpha_optimizer = _adam(alpha_params, alpha_lr or lr, alpha_impl) if alpha_params else None
+        self.alpha_optimizer = _adam(groups["alpha"], alpha_lr or lr, alpha_impl) if groups["alpha"] else None
         self._targets, self._sources = self._target_tensors(loss_module)
         self._critic_loss = loss_module.critic_loss
-        self._actor_loss = getattr(loss_module, "actor_loss", None)
+        self._actor_loss = loss_module.actor_loss if self.actor_optimizer is not None else None
         if compile:
             self._critic_loss = torch.compile(self._critic_loss)
             self._actor_loss = torch.compile(self._actor_loss) if self._actor_loss is not None else None
-        self.num_steps = 0
 
     @staticmethod
-    def _target_tensors(loss_module: nn.Module) -> tuple[list[Tensor], list[Tensor]]:
+    def _target_tensors(loss_module: RobozooLoss) -> tuple[list[Tensor], list[Tensor]]:
         targets: list[Tensor] = []
         sources: list[Tensor] = []
-        pairs = loss_module.target_pairs() if hasattr(loss_module, "target_pairs") else []
-        for target, online in pairs:
+        for target, online in loss_module.target_pairs():
             t = [p for _, p in sorted(target.named_parameters())]
             s = [p for _, p in sorted(online.named_parameters())]
             if [x.shape for x in t] != [x.shape for x in s]:
@@ -218,8 +193,7 @@ class Updater:
         self.num_steps += 1
         if self.actor_optimizer is not None and self.num_steps % self.actor_every == 0:
             out.update(self.actor_step(td))
-        return {(f"loss/{k[5:]}" if k.startswith("loss_") else f"train/{k}"): v
-                for k, v in out.items() if isinstance(v, Tensor) and v.dim() == 0}
+        return metric_names(out)
 
     def state_dict(self) -> dict:
         """Optimiser states and the step count (the networks live in the loss module's own state_dict)."""
@@ -230,7 +204,7 @@ class Updater:
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict`'s output."""
         self.num_steps = int(state["num_steps"])
-        self.num_critic_steps = int(state.get("num_critic_steps", self.num_steps * self.utd_ratio))
+        self.num_critic_steps = int(state["num_critic_steps"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         for name in ("actor_optimizer", "alpha_optimizer"):
             opt = getattr(self, name)

@@ -2,7 +2,7 @@
 
 Per env step: act (random during warm-up, then the exploration policy), write the
 transition to the online buffer, then ``updater.step(sampler)`` (``G`` critic steps and
-the actor/temperature step; see :mod:`robozoo.agents.update`). Every ``eval_every`` env
+the actor/temperature step; see :mod:`robozoo.trainers.update`). Every ``eval_every`` env
 steps the deterministic policy is evaluated; every ``checkpoint_every`` env steps the
 whole training state (networks, optimisers, online buffer, counters, RNG) is written
 atomically, and ``resume`` picks it up where it stopped.
@@ -38,7 +38,7 @@ class Trainer:
         env: the training env (unbatched or one batch dim).
         policy: the exploration policy (a TensorDictModule writing ``action``; sampled
             under ``ExplorationType.RANDOM``).
-        updater: an :class:`~robozoo.agents.update.Updater` around the agent's loss.
+        updater: an :class:`~robozoo.trainers.Updater` around the agent's loss.
         sampler: returns one training minibatch per call (e.g. a
             :class:`~robozoo.replay.mixing.SymmetricSampler`).
         online: the online ReplayBuffer the env's transitions go to.
@@ -123,14 +123,10 @@ class Trainer:
         """Restore :meth:`state_dict`'s output."""
         self.updater.loss_module.load_state_dict(state["loss_module"])
         self.updater.load_state_dict(state["updater"])
-        if "online_buffer" in state:
-            self.online.load_state_dict(state["online_buffer"])
-        elif state.get("online") is not None:  # checkpoints before the buffer's own state_dict: refill in order
-            self.online.empty()
-            self.online.extend(state["online"])
-        if state.get("policy") is not None and isinstance(self.policy, nn.Module):
+        self.online.load_state_dict(state["online_buffer"])
+        if state["policy"] is not None and isinstance(self.policy, nn.Module):
             self.policy.load_state_dict(state["policy"])
-        if state.get("writer") is not None and hasattr(self.writer, "load_state_dict"):
+        if state["writer"] is not None and hasattr(self.writer, "load_state_dict"):
             self.writer.load_state_dict(state["writer"])
         self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
         torch.set_rng_state(state["torch_rng"])
