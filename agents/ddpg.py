@@ -35,7 +35,6 @@ torchrl's ``DDPGLoss``: docs/ARCHITECTURE.md ("Losses").
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Literal, Sequence
 
 import torch
@@ -46,7 +45,7 @@ from torch import Tensor, nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule
 from .batch import read_bootstrap
-from .loss import RobozooLoss
+from .loss import DemoTransitionKeys, RobozooLoss
 from .networks import EnsembleCritic, ObservationNormalizer
 
 __all__ = ["make_ddpg_actor", "make_ddpg_exploration", "DDPGLoss"]
@@ -191,29 +190,7 @@ class DDPGLoss(RobozooLoss):
     ['loss_actor', 'loss_critic']
     """
 
-    @dataclass
-    class _AcceptedKeys:
-        """Tensordict keys the loss reads (``reward``, ``terminated`` and the next observation under ``next``).
-
-        Attributes:
-            observation: the flat observation. Defaults to ``"observation"``.
-            action: the action taken (the demo action on demo rows). Defaults to ``"action"``.
-            reward: read as ``("next", reward)``. Defaults to ``"reward"``.
-            terminated: true termination, read as ``("next", terminated)``. Defaults to ``"terminated"``.
-            is_demo: the bool demo flag of each row (written by
-                :class:`~robozoo.replay.mixing.SymmetricSampler` and ``replay.offline``). Defaults to ``"is_demo"``.
-            priority_weight: optional importance weights. Defaults to ``"priority_weight"``.
-            priority: where ``|δ|`` is written into the batch. Defaults to ``"td_error"``.
-        """
-
-        observation: NestedKey = "observation"
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        terminated: NestedKey = "terminated"
-        is_demo: NestedKey = "is_demo"
-        priority_weight: NestedKey = "priority_weight"
-        priority: NestedKey = "td_error"
-
+    _AcceptedKeys = DemoTransitionKeys
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     out_keys = ["loss_critic", "loss_actor", "q_mean", "target_mean", "td_error", "rl_loss", "bc_loss", "q_filter_rate"]

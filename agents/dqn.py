@@ -54,7 +54,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueModule
 from torchrl.objectives.utils import distance_loss
 
 from .batch import read_bootstrap
-from .loss import RobozooLoss
+from .loss import DemoTransitionKeys, RobozooLoss
 from .networks import ObservationNormalizer
 
 __all__ = ["make_qnet", "GreedyQValueModule", "AnnealedEGreedyModule", "make_dqn_policy", "large_margin_loss",
@@ -274,30 +274,11 @@ class ADQNLoss(_DiscreteLossBase):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """Tensordict keys the loss reads (``reward``, ``terminated`` and the next observation under ``next``).
+    class _AcceptedKeys(DemoTransitionKeys):
+        """:class:`~robozoo.agents.loss.DemoTransitionKeys` plus torchrl's optional n-step window length
+        ``k`` (``steps_to_next_obs``, default ``"steps_to_next_obs"``)."""
 
-        Attributes:
-            observation: the flat observation. Defaults to ``"observation"``.
-            action: the one-hot action taken. Defaults to ``"action"``.
-            reward: read as ``("next", reward)``. Defaults to ``"reward"``.
-            terminated: true termination (no bootstrap), read as ``("next", terminated)``.
-                Defaults to ``"terminated"``.
-            is_demo: the bool demo flag of each row (``replay.offline`` writes ``is_demo``;
-                ``SymmetricSampler(..., flag_key="is_demo")`` too). Defaults to ``"is_demo"``.
-            priority_weight: optional importance weights. Defaults to ``"priority_weight"``.
-            steps_to_next_obs: optional n-step window length ``k``. Defaults to ``"steps_to_next_obs"``.
-            priority: where ``|δ|`` is written into the batch. Defaults to ``"td_error"``.
-        """
-
-        observation: NestedKey = "observation"
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        terminated: NestedKey = "terminated"
-        is_demo: NestedKey = "is_demo"
-        priority_weight: NestedKey = "priority_weight"
         steps_to_next_obs: NestedKey = "steps_to_next_obs"
-        priority: NestedKey = "td_error"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -422,20 +403,7 @@ class DiscreteBCLoss(_DiscreteLossBase):
     ['accuracy', 'loss_critic']
     """
 
-    @dataclass
-    class _AcceptedKeys:
-        """Tensordict keys the loss reads.
-
-        Attributes:
-            observation: the flat observation. Defaults to ``"observation"``.
-            action: the one-hot demo action. Defaults to ``"action"``.
-            is_demo: the bool demo flag. Defaults to ``"is_demo"``.
-        """
-
-        observation: NestedKey = "observation"
-        action: NestedKey = "action"
-        is_demo: NestedKey = "is_demo"
-
+    _AcceptedKeys = DemoTransitionKeys  # reads observation, action and is_demo
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     out_keys = ["loss_critic", "accuracy"]

@@ -27,12 +27,7 @@ position of a reaching task) are predicted as that constant and not regressed.
 
 :func:`make_dynamics` builds one by name (``"gp"``, ``"nn"``, ``"svr"``, ``"kinematics"``).
 
-torchrl 0.14's :class:`torchrl.modules.models.gp.GPWorldModel` was checked first and is not
-used: it needs botorch as well, fits a ``ModelListGP`` with botorch's unbounded
-``fit_gpytorch_mll`` (no iteration budget), predicts with a Python loop over the ``D`` GPs'
-``posterior`` (3–4× the cost of one batched GP, measured), and neither normalises nor
-skips the constant target dimensions; its moment-matching propagation (PILCO) is what it
-adds, and CMA-ES planning needs only point predictions.
+Why not torchrl's ``GPWorldModel``: docs/ARCHITECTURE.md ("Departures from DESIGN.md").
 
 >>> import torch
 >>> from tensordict import TensorDict
@@ -246,8 +241,7 @@ class GPDynamics(DynamicsModel):
     Williams 2006, eq. 5.8) with Adam or L-BFGS for a bounded number of iterations.
 
     Prediction: the mean is ``c_d + σ_d² k(x*, X) α_d`` with ``α_d = (K_d + σ_{ε,d}² I)^{-1}(y_d − c_d)``
-    cached after the fit (one kernel matmul over all ``D`` GPs, ~2× faster than GPyTorch's
-    posterior at a population of 64, measured); the std, when asked for, is GPyTorch's
+    cached after the fit (one kernel matmul over all ``D`` GPs); the std, when asked for, is GPyTorch's
     predictive std (latent + noise) under ``fast_pred_var`` (LOVE).
 
     Args:
@@ -260,8 +254,8 @@ class GPDynamics(DynamicsModel):
             Cholesky of noise-free kinematics data well conditioned).
         hyper_subset: fit the hyperparameters on a random subset of at most this many points
             (the cost per iteration is ``O(D n³)``), then condition on all the data.
-        dtype: of the hyperparameter fit (float32: ~2.4× faster than float64 at n=1000, measured;
-            a fit that loses positive definiteness in float32 is redone in float64, with a warning).
+        dtype: of the hyperparameter fit (a fit that loses positive definiteness in float32 is
+            redone in float64, with a warning).
             The cached ``α`` is always solved in float64.
         input_dims: see :class:`DynamicsModel`.
         seed: for ``hyper_subset``.
@@ -491,9 +485,8 @@ class SVRDynamics(DynamicsModel):
         f_d(x) = Σ_i α_{d,i} exp(−γ ‖x − x_i‖²) + b_d      (α: ``dual_coef_``, b: ``intercept_``)
 
     over the training inputs ``x_i`` (each SVR's support vectors are a subset of them; the
-    others get α = 0). It equals ``SVR.predict`` (tests/test_dynamics.py) and is 5.6× faster
-    on a planner's batch (320 queries, 1,000 transitions, 1 thread: 2.1 ms against 12.0 ms),
-    which the held-action search calls ``R`` times per CMA-ES generation.
+    others get α = 0). It equals ``SVR.predict`` (tests/test_dynamics.py); the held-action
+    search calls it ``R`` times per CMA-ES generation.
 
     Args:
         C, epsilon, gamma: ``sklearn.svm.SVR``'s (``epsilon`` in standardised output units).
@@ -541,9 +534,8 @@ class ArmKinematicsDynamics(DynamicsModel):
     """The ideal one-step model of a ``zoo:reach-<N>dof`` arm: no lag, no noise, no fitting.
 
     ``q' = clip(q + a·max_delta, low, high)``, ``eef' = fk(q')`` (:meth:`ArmKinematics.fk`),
-    ``target' = target``, on the observation ``[q (N), eef (3), target (3)]``. The real env's
-    servos reach 80–97 % of the commanded step in one env step (measured), so this is the
-    model a perfect learner of the commanded motion would find, not the simulator.
+    ``target' = target``, on the observation ``[q (N), eef (3), target (3)]``: the model a
+    perfect learner of the commanded motion would find, not the simulator (whose servos lag).
 
     Args:
         arm: the arm's kinematics (an entry of :data:`robozoo.envs.zoo_arm.ARMS`).
@@ -590,8 +582,7 @@ class JointLimitedDynamics(DynamicsModel):
     The zoo arms command ``q_ref = clip(q + clip(a, −1, 1)·max_delta, low, high)``, so an
     action that pushes a joint into its limit moves it less, or not at all. A smooth regressor
     (GP, MLP, SVR) of ``(q, a) → Δs`` rounds that kink off and predicts motion into the limit,
-    and the planner then pushes against it for the rest of the episode (measured: every failed
-    2-DoF GP episode ended at a limit). This wrapper gives the inner model the effective action
+    and the planner then pushes against it for the rest of the episode. This wrapper gives the inner model the effective action
     ``a_eff = (clip(q + clip(a, −1, 1)·max_delta, low, high) − q) / max_delta`` when fitting
     and predicting; the joint range is the robot's spec, which analytic IK uses too.
 

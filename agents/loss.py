@@ -20,6 +20,7 @@ importance-weight reads, and the NaN check.
 from __future__ import annotations
 
 from copy import deepcopy
+from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -30,10 +31,44 @@ from torchrl.objectives import LossModule
 
 from .batch import TRANSITIONS_HINT, check_finite, read_key
 
-__all__ = ["RobozooLoss", "PARTS"]
+__all__ = ["RobozooLoss", "PARTS", "TransitionKeys", "DemoTransitionKeys"]
 
 #: the parts of a loss, in the order an update takes them
 PARTS = ("critic", "actor", "alpha")
+
+
+@dataclass
+class TransitionKeys:
+    """The batch keys of a TD loss, renamed with ``loss.set_keys(...)`` (torchrl's ``_AcceptedKeys``).
+
+    Attributes:
+        observation: the flat observation. Defaults to ``"observation"``.
+        action: the action taken. Defaults to ``"action"``.
+        reward: read as ``("next", reward)``. Defaults to ``"reward"``.
+        terminated: true termination (no bootstrap; a truncation still bootstraps), read as
+            ``("next", terminated)``. Defaults to ``"terminated"``.
+    """
+
+    observation: NestedKey = "observation"
+    action: NestedKey = "action"
+    reward: NestedKey = "reward"
+    terminated: NestedKey = "terminated"
+
+
+@dataclass
+class DemoTransitionKeys(TransitionKeys):
+    """:class:`TransitionKeys` plus the demo flag and prioritised replay's entries.
+
+    Attributes:
+        is_demo: the bool demo flag of each row ``[B, 1]`` (written by ``replay.offline`` and
+            :class:`~robozoo.replay.mixing.SymmetricSampler`). Defaults to ``"is_demo"``.
+        priority_weight: optional importance weights ``[B]``. Defaults to ``"priority_weight"``.
+        priority: where the per-row ``|δ|`` is written into the batch. Defaults to ``"td_error"``.
+    """
+
+    is_demo: NestedKey = "is_demo"
+    priority_weight: NestedKey = "priority_weight"
+    priority: NestedKey = "td_error"
 
 
 class RobozooLoss(LossModule):

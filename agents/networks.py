@@ -4,10 +4,8 @@
 design choices 2 and 3) as one module with stacked parameters: a hidden layer is ``E``
 Linear layers written as one ``torch.baddbmm`` (weight ``[E, in, out]``, bias
 ``[E, 1, out]``), then a LayerNorm with per-member affine parameters ``[E, 1, out]``, then
-ReLU, so all ``E`` members run in one forward and one backward. It is written by hand
-because ``tensordict.nn.EnsembleModule`` (vmap over stacked parameters) is ~20% slower
-forward+backward at RLPD's sizes on this CPU (E=10, B=256, 256x256, measured) and cannot
-evaluate a subset of members (the ``Z`` target critics) without re-stacking them.
+ReLU, so all ``E`` members run in one forward and one backward. Why not
+``tensordict.nn.EnsembleModule``: docs/ARCHITECTURE.md ("Performance notes").
 
 :func:`make_actor` builds SAC's tanh-Gaussian policy (Haarnoja et al. 2018, App. C) as a
 torchrl :class:`~torchrl.modules.ProbabilisticActor` over
@@ -131,11 +129,10 @@ def _mlp_forward(x: Tensor, layers: list[tuple[Tensor, ...]], head: tuple[Tensor
 class _EnsembleMLP(torch.autograd.Function):
     """Forward and a hand-written backward of the stacked MLP, for eager mode.
 
-    Autograd's generic backward of Linear -> LayerNorm -> affine -> ReLU spends ~17 passes
-    over each ``[E, B, H]`` activation (a scalar multiply for ``addcmul``'s ``value``, fresh
-    buffers for every partial gradient); this one spends ~11 (ReLU mask and the LN-affine
-    scale in place, LN's own backward kernel) and skips parameter gradients when the
-    parameters need none (the actor step). Checked against autograd in tests/test_rlpd.py.
+    Fewer passes over each ``[E, B, H]`` activation than autograd's generic backward (ReLU
+    mask and the LN-affine scale in place, LN's own backward kernel), and no parameter
+    gradients when the parameters need none (the actor step). Checked against autograd in
+    tests/test_rlpd.py.
     """
 
     @staticmethod
@@ -192,9 +189,7 @@ class ObservationNormalizer(nn.Module):
     """Fixed input standardisation ``(s - loc) / scale`` (buffers: saved with the network, never trained).
 
     Raw robot observations mix radians (~1) with metres (~0.1) and need centimetre
-    precision; standardising them makes a 2 cm offset 0.2 units instead of 0.02, which
-    is what lets the first layer resolve it at Adam's step size (measured: behaviour
-    cloning on the zoo arm reaches 96 % instead of 86 % in 4k steps). The stats come from
+    precision (why it matters: docs/ARCHITECTURE.md, "RLPD's default task"). The stats come from
     random-policy rollouts (:func:`robozoo.collectors.observation_stats`), as TorchRL's
     ``ObservationNorm.init_stats`` computes them.
 
@@ -241,8 +236,7 @@ class EnsembleCritic(nn.Module):
         obs_stats: optional ``(loc, scale)`` of the observation: inputs are standardised
             first (:class:`ObservationNormalizer`); the action, already in ``[-1, 1]``, is not.
         fused: in eager mode, run forward and backward through one autograd node with a
-            hand-written backward (``_EnsembleMLP``: fewer passes and buffers; measured 3-7%
-            faster on critic forward+backward, within noise on a whole RLPD update);
+            hand-written backward (``_EnsembleMLP``: fewer passes and buffers);
             ``False`` calls the layer modules one by one (the reference path, which
             ``torch.compile`` always takes, and which module hooks see).
 

@@ -28,7 +28,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
-from .loss import RobozooLoss
+from .loss import RobozooLoss, TransitionKeys
 from .networks import EnsembleCritic, actor_bounds, tanh_normal_sample
 
 __all__ = ["RLPDLoss", "random_subset", "subset_min"]
@@ -105,23 +105,10 @@ class RLPDLoss(RobozooLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """Tensordict keys the loss reads (``reward``, ``terminated`` and the next observation under ``next``).
+    class _AcceptedKeys(TransitionKeys):
+        """:class:`~robozoo.agents.loss.TransitionKeys` plus where :meth:`RLPDLoss.actor_loss` writes
+        ``log π(ã|s)`` for :meth:`RLPDLoss.alpha_loss` (``sample_log_prob``, default ``"action_log_prob"``)."""
 
-        Attributes:
-            observation: the flat observation. Defaults to ``"observation"``.
-            action: the action taken. Defaults to ``"action"``.
-            reward: the reward, read as ``("next", reward)``. Defaults to ``"reward"``.
-            terminated: true termination (no bootstrap), read as ``("next", terminated)``.
-                Defaults to ``"terminated"``.
-            sample_log_prob: where :meth:`RLPDLoss.actor_loss` writes ``log π(ã|s)`` for
-                :meth:`RLPDLoss.alpha_loss`. Defaults to ``"action_log_prob"``.
-        """
-
-        observation: NestedKey = "observation"
-        action: NestedKey = "action"
-        reward: NestedKey = "reward"
-        terminated: NestedKey = "terminated"
         sample_log_prob: NestedKey = "action_log_prob"
 
     default_keys = _AcceptedKeys

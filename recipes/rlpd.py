@@ -34,8 +34,7 @@ class Config(OffPolicyConfig):
     sparse: bool = True
     """sparse reward (1 on success), as in the paper's prior-data tasks"""
     max_steps: int | None = None
-    """episode length (the env's max_steps option); None: 25 on the default task (2.5x the expert's ~10 steps),
-    the env's own default on any other"""
+    """episode length (the env's max_steps option); None: 25 on the default task, the env's own default on any other"""
     tolerance: float | None = None
     """success radius in m (the zoo arms' tolerance option); None: 0.02 on the default task, the env's own default
     (1 cm for the zoo arms) on any other"""
