@@ -39,7 +39,7 @@ data-demo: $(STAMP)
 	$(PY) recipes/demo.py
 
 test: $(STAMP)
-	$(PY) -m pytest tests
+	$(PY) -m pytest -n 2 tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/env_step.py

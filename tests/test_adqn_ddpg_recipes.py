@@ -52,7 +52,8 @@ def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_prio
 @pytest.mark.parametrize("flags", [["--demos", "0"], ["--bc"], ["--no-keep-demos", "--no-priority"]])
 def test_adqn_ablations_run(tmp_path, flags):
     out = tmp_path / "run"
-    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "300", "--eval-episodes", "2", *flags)
+    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "300", "--eval-episodes", "2",
+                "--pretrain-steps", "200", *flags)  # the flags' wiring, not learning: a short pre-training
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = _summary(out)
     assert s["env_steps"] == 300

@@ -15,27 +15,6 @@ def _run(*args):
     return subprocess.run([sys.executable, str(RLPD), *args], capture_output=True, text=True, timeout=600)
 
 
-def test_rlpd_smoke_writes_run_outputs_and_resumes(tmp_path):
-    out = tmp_path / "rlpd"
-    proc = _run("--smoke", "--out", str(out), "--total-env-steps", "150")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["env_steps"] == 150 and 0.0 <= summary["success_rate"] <= 1.0
-    assert summary["config"]["utd_ratio"] == 4 and summary["demo_transitions"] > 0
-    for name in ("config.json", "metrics.csv", "learning_curve.png", "checkpoint.pt", "prior.hdf5"):
-        assert (out / name).exists(), name
-    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
-    assert {"loss/critic", "loss/actor", "eval/success_rate", "train/alpha"} <= set(header)
-    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
-    assert ckpt["state"]["env_steps"] == 150 and ckpt["state"]["online_buffer"]["_storage"]["_len"] == 150
-    # --resume continues from the checkpoint to the new budget instead of starting again
-    proc = _run("--smoke", "--out", str(out), "--total-env-steps", "250", "--resume")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["env_steps"] == 250
-    assert [h["env_steps"] for h in summary["eval_history"]] == [0, 150, 250]
-
-
 def test_rlpd_presets_build(tmp_path):
     """SAC (r = 0), SACfD (seeded buffer) and the no-LayerNorm ablation build and take an update."""
     from robozoo.recipes import rlpd
@@ -71,8 +50,9 @@ def test_default_task_options_apply_to_the_default_env_only():
     assert (explicit.tolerance, explicit.max_steps) == (0.05, 10)
 
 
-def test_rlpd_smoke_beats_the_random_policy(tmp_path):
-    """The --smoke budget (1,000 env steps, ~20 s) learns: success well above a uniform random policy's."""
+def test_rlpd_smoke_beats_the_random_policy_writes_run_outputs_and_resumes(tmp_path):
+    """The --smoke budget (1,000 env steps) learns: success well above a uniform random policy's. Its run folder
+    holds every output, and --resume continues from the checkpoint to a larger budget instead of starting again."""
     from robozoo.recipes import rlpd
     from robozoo.collectors import evaluate, random_policy
 
@@ -80,8 +60,22 @@ def test_rlpd_smoke_beats_the_random_policy(tmp_path):
     env.set_seed(123)
     torch.manual_seed(0)  # action_spec.rand() draws from torch's global RNG
     random_rate = evaluate(env, random_policy(env), 200)["success_rate"]  # 3.5-5.5 % on the 2 cm task
-    proc = _run("--smoke", "--out", str(tmp_path / "smoke"))
+    out = tmp_path / "rlpd"
+    proc = _run("--smoke", "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-3000:]
-    history = json.loads((tmp_path / "smoke" / "summary.json").read_text())["eval_history"]
-    late = [h["success_rate"] for h in history[-3:]]  # 20 episodes each, at 500, 750 and 1,000 steps
+    summary = json.loads((out / "summary.json").read_text())
+    late = [h["success_rate"] for h in summary["eval_history"][-3:]]  # 20 episodes each, at 500, 750 and 1,000 steps
     assert sum(late) / 3 > 2 * random_rate and max(late) >= 0.2, (late, random_rate)
+    assert summary["env_steps"] == 1000 and 0.0 <= summary["success_rate"] <= 1.0
+    assert summary["config"]["utd_ratio"] == 4 and summary["demo_transitions"] > 0
+    for name in ("config.json", "metrics.csv", "learning_curve.png", "checkpoint.pt", "prior.hdf5"):
+        assert (out / name).exists(), name
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"loss/critic", "loss/actor", "eval/success_rate", "train/alpha"} <= set(header)
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ckpt["state"]["env_steps"] == 1000 and ckpt["state"]["online_buffer"]["_storage"]["_len"] == 1000
+    proc = _run("--smoke", "--out", str(out), "--total-env-steps", "1100", "--resume")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 1100
+    assert [h["env_steps"] for h in summary["eval_history"]] == [0, 250, 500, 750, 1000, 1100]
