@@ -103,88 +103,6 @@ class EnsembleLayerNorm(nn.Module):
         return torch.addcmul(b, F.layer_norm(x, (self.features,), eps=self.eps), w)
 
 
-_aten = torch.ops.aten
-
-
-def _mlp_forward(x: Tensor, layers: list[tuple[Tensor, ...]], head: tuple[Tensor, Tensor], eps: float,
-                 saved: list | None = None) -> Tensor:
-    """The stacked MLP on plain tensors; ``layers`` holds ``(W, b, g, beta)`` (``g = beta = None``: no LN).
-
-    With ``saved``, appends ``(h_in, a, xhat, mean, rstd, h_out)`` per hidden layer for the backward.
-    """
-    h = x
-    for w, b, g, beta in layers:
-        h_in = h
-        a = torch.baddbmm(b, h.expand(w.shape[0], *h.shape) if h.dim() == 2 else h, w)
-        if g is None:
-            h, a, xhat, mean, rstd = a.relu_(), None, None, None, None
-        else:
-            xhat, mean, rstd = torch.native_layer_norm(a, [a.shape[-1]], None, None, eps)
-            h = torch.addcmul(beta, xhat, g).relu_()
-        if saved is not None:
-            saved += [h_in, a, xhat, mean, rstd, h]
-    return torch.baddbmm(head[1], h, head[0])
-
-
-class _EnsembleMLP(torch.autograd.Function):
-    """Forward and a hand-written backward of the stacked MLP, for eager mode.
-
-    Fewer passes over each ``[E, B, H]`` activation than autograd's generic backward (ReLU
-    mask and the LN-affine scale in place, LN's own backward kernel), and no parameter
-    gradients when the parameters need none (the actor step). Checked against autograd in
-    tests/test_rlpd.py.
-    """
-
-    @staticmethod
-    def forward(ctx, x: Tensor, eps: float, depth: int, layernorm: bool, *params: Tensor) -> Tensor:
-        k = 4 if layernorm else 2
-        layers = [tuple(params[i * k:(i + 1) * k]) + ((None, None) if not layernorm else ()) for i in range(depth)]
-        head = params[depth * k:depth * k + 2]
-        saved: list = []
-        q = _mlp_forward(x, layers, head, eps, saved)
-        ctx.depth, ctx.layernorm, ctx.x_dim = depth, layernorm, x.dim()
-        ctx.save_for_backward(*params, *saved)
-        return q
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, dq: Tensor):
-        k = 4 if ctx.layernorm else 2
-        n_params = ctx.depth * k + 2
-        tensors = ctx.saved_tensors
-        params, saved = tensors[:n_params], tensors[n_params:]
-        need_x, need_params = ctx.needs_input_grad[0], any(ctx.needs_input_grad[4:])
-        grads: list[Tensor | None] = [None] * n_params
-        w_head = params[-2]
-        h_last = saved[-1]
-        if need_params:
-            grads[-2], grads[-1] = torch.bmm(h_last.transpose(1, 2), dq), dq.sum(1, keepdim=True)
-        dh = torch.bmm(dq, w_head.transpose(1, 2))  # fresh: the in-place ops below may write into it
-        dx = None
-        for layer in reversed(range(ctx.depth)):
-            w, g = params[layer * k], params[layer * k + 2] if ctx.layernorm else None
-            h_in, a, xhat, mean, rstd, h_out = saved[layer * 6:(layer + 1) * 6]
-            _aten.threshold_backward.grad_input(dh, h_out, 0, grad_input=dh)  # ReLU mask, in place
-            if g is not None:
-                if need_params:
-                    grads[layer * k + 3] = dh.sum(1, keepdim=True)  # d beta
-                    grads[layer * k + 2] = (dh * xhat).sum(1, keepdim=True)  # d g
-                dh.mul_(g)  # d xhat
-                da = _aten.native_layer_norm_backward(dh, a, [a.shape[-1]], mean, rstd, None, None,
-                                                      [True, False, False])[0]
-            else:
-                da = dh
-            if need_params:
-                h3 = h_in.expand(w.shape[0], *h_in.shape) if h_in.dim() == 2 else h_in
-                grads[layer * k], grads[layer * k + 1] = torch.bmm(h3.transpose(1, 2), da), da.sum(1, keepdim=True)
-            if layer > 0:
-                dh = torch.bmm(da, w.transpose(1, 2))
-            elif need_x:
-                dx = torch.bmm(da, w.transpose(1, 2))
-                dx = dx.sum(0) if ctx.x_dim == 2 else dx
-        return (dx, None, None, None, *grads)
-
-
 class ObservationNormalizer(nn.Module):
     """Fixed input standardisation ``(s - loc) / scale`` (buffers: saved with the network, never trained).
 
@@ -235,10 +153,6 @@ class EnsembleCritic(nn.Module):
         init: per-member initialisation, see :class:`EnsembleLinear`.
         obs_stats: optional ``(loc, scale)`` of the observation: inputs are standardised
             first (:class:`ObservationNormalizer`); the action, already in ``[-1, 1]``, is not.
-        fused: in eager mode, run forward and backward through one autograd node with a
-            hand-written backward (``_EnsembleMLP``: fewer passes and buffers);
-            ``False`` calls the layer modules one by one (the reference path, which
-            ``torch.compile`` always takes, and which module hooks see).
 
     Shapes (``forward``): ``observation [B, |S|]`` and ``action [B, |A|]`` are shared by all
     members; ``[E', B, ·]`` inputs give member ``i`` its own slice. Output ``[E', B, 1]``
@@ -252,14 +166,14 @@ class EnsembleCritic(nn.Module):
     """
 
     def __init__(self, observation_dim: int, action_dim: int, *, num_qs: int = 10, hidden: int = 256, depth: int = 2,
-                 layernorm: bool = True, init: Literal["torch", "xavier"] = "torch", fused: bool = True,
+                 layernorm: bool = True, init: Literal["torch", "xavier"] = "torch",
                  obs_stats: tuple[Tensor, Tensor] | None = None) -> None:
         super().__init__()
         if num_qs < 1 or depth < 1 or hidden < 1:
             raise ValueError(f"EnsembleCritic: num_qs, depth and hidden must be >= 1, got num_qs={num_qs}, "
                              f"depth={depth}, hidden={hidden}")
         self.observation_dim, self.action_dim = observation_dim, action_dim
-        self.num_qs, self.hidden, self.depth, self.layernorm, self.fused = num_qs, hidden, depth, layernorm, fused
+        self.num_qs, self.hidden, self.depth, self.layernorm = num_qs, hidden, depth, layernorm
         dims = [observation_dim + action_dim] + [hidden] * depth
         self.linears = nn.ModuleList(EnsembleLinear(num_qs, i, o, init=init) for i, o in zip(dims[:-1], dims[1:]))
         self.norms = nn.ModuleList(EnsembleLayerNorm(num_qs, hidden) for _ in range(depth)) if layernorm else None
@@ -297,15 +211,6 @@ class EnsembleCritic(nn.Module):
             observation = observation.expand(n, *observation.shape[-2:]) if observation.dim() == 2 else observation
             action = action.expand(n, *action.shape[-2:]) if action.dim() == 2 else action
         h = torch.cat([observation, action], -1)
-        if self.fused and not torch.compiler.is_compiling():
-            params = [self._params(m, members, detach_params) for m in self._param_modules()]
-            flat = [t for pair in params for t in pair]
-            if torch.is_grad_enabled() and (h.requires_grad or any(t.requires_grad for t in flat)):
-                return _EnsembleMLP.apply(h, self._eps, self.depth, self.layernorm, *flat)
-            k = 2 if self.layernorm else 1
-            layers = [tuple(t for pair in params[i * k:(i + 1) * k] for t in pair) + ((None, None) if k == 1 else ())
-                      for i in range(self.depth)]
-            return _mlp_forward(h, layers, params[-1], self._eps)
         layers = [*zip(self.linears, self.norms if self.norms is not None else [None] * self.depth), (self.head, None)]
         for linear, norm in layers:
             h = linear(h, *self._params(linear, members, detach_params))
@@ -314,17 +219,6 @@ class EnsembleCritic(nn.Module):
             if linear is not self.head:
                 h = h.relu_()
         return h
-
-    @property
-    def _eps(self) -> float:
-        return self.norms[0].eps if self.norms is not None else 0.0
-
-    def _param_modules(self) -> list[nn.Module]:
-        """The modules holding (weight, bias) pairs, in forward order: Linear, [LayerNorm], ..., head."""
-        modules: list[nn.Module] = []
-        for i, linear in enumerate(self.linears):
-            modules += [linear] + ([self.norms[i]] if self.norms is not None else [])
-        return modules + [self.head]
 
     @staticmethod
     def _params(module: nn.Module, members: Tensor | None, detach: bool) -> tuple[Tensor, Tensor]:

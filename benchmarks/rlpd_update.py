@@ -11,8 +11,7 @@ Keys: ``robozoo_steps_per_s`` is robozoo's fastest configuration (``robozoo_conf
 ``robozoo_compiled`` = ``Updater(compile=True)``, or ``robozoo_eager`` = the default
 ``Updater`` with fused Adam, under ``--no-compile``). Every variant also has its own
 ``<variant>_steps_per_s``: ``robozoo_eager``; ``robozoo_foreach_adam`` (foreach instead of
-fused Adam); ``robozoo_unfused_critic`` (the critic's layers one by one under autograd instead of its
-hand-written fused backward); ``robozoo_no_malloc_tune`` (glibc's default allocator thresholds, i.e.
+fused Adam); ``robozoo_no_malloc_tune`` (glibc's default allocator thresholds, i.e.
 without :func:`~robozoo.trainers.tune_malloc`; it runs in a spawned child process, in turn
 with the others); ``robozoo_1thread`` (``torch.set_num_threads(1)``: what is left when
 another process holds the second core); ``robozoo_with_sampler``. ``loop_steps_per_s``
@@ -98,9 +97,9 @@ def cycler(batches: list[TensorDict]):
 
 # -- the variants: each returns a callable running ONE update (G critic steps + actor + alpha) -----
 
-def robozoo_update(batches, *, adam_impl: str = "fused", compile: bool = False, sampler=None, fused_critic: bool = True):
+def robozoo_update(batches, *, adam_impl: str = "fused", compile: bool = False, sampler=None):
     torch.manual_seed(0)
-    critic = EnsembleCritic(OBS, ACT, num_qs=E, hidden=H, depth=2, fused=fused_critic)
+    critic = EnsembleCritic(OBS, ACT, num_qs=E, hidden=H, depth=2)
     loss = RLPDLoss(make_actor(OBS, ACT), critic, num_min_qs=Z, gamma=GAMMA)
     updater = Updater(loss, utd_ratio=G, tau=TAU, lr=LR, adam_impl=adam_impl, compile=compile)
     sample = sampler if sampler is not None else cycler(batches)
@@ -266,7 +265,6 @@ def main() -> None:
     variants = {"robozoo_eager": robozoo_update(batches)}
     if not args.quick:
         variants |= {"robozoo_foreach_adam": robozoo_update(batches, adam_impl="foreach"),
-                     "robozoo_unfused_critic": robozoo_update(batches, fused_critic=False),
                      "robozoo_1thread": robozoo_update(batches),
                      "robozoo_with_sampler": robozoo_update(batches, sampler=sampler_over_buffers(batches)),
                      "loop": loop_update(batches), "torchrl_redq": redq_update(batches)}

@@ -102,7 +102,7 @@ def test_entropy_backup_changes_the_target_by_exactly_gamma_alpha_log_pi():
 # -- the critic ensemble ---------------------------------------------------------------------------
 
 def test_layernorm_after_every_hidden_linear_and_none_on_the_head():
-    critic = EnsembleCritic(OBS, ACT, num_qs=4, hidden=8, depth=3, fused=False)  # module by module, so hooks fire
+    critic = EnsembleCritic(OBS, ACT, num_qs=4, hidden=8, depth=3)  # module by module, so hooks fire
     order = []
     for name, module in critic.named_modules():
         if isinstance(module, (EnsembleLinear, EnsembleLayerNorm)):
@@ -114,7 +114,7 @@ def test_layernorm_after_every_hidden_linear_and_none_on_the_head():
 
 
 def test_layernorm_normalises_each_member_and_sample():
-    critic = EnsembleCritic(OBS, ACT, num_qs=4, hidden=16, fused=False)
+    critic = EnsembleCritic(OBS, ACT, num_qs=4, hidden=16)
     seen = []
     critic.norms[0].register_forward_hook(lambda m, i, o: seen.append(o.clone()))  # ReLU runs in place after
     critic(torch.randn(7, OBS) * 10 + 3, torch.randn(7, ACT))
@@ -157,34 +157,6 @@ def test_each_member_equals_a_plain_torch_mlp(layernorm):
     torch.testing.assert_close(critic(obs, act, members=torch.tensor([2, 0])), q[[2, 0]])
     per_member = critic(obs.expand(3, 5, OBS), act.expand(3, 5, ACT))
     torch.testing.assert_close(per_member, q)
-
-
-@pytest.mark.parametrize("layernorm", [True, False])
-@pytest.mark.parametrize("case", ["critic", "actor", "members", "per_member_input"])
-def test_fused_backward_matches_autograd_of_the_module_path(layernorm, case):
-    torch.manual_seed(0)
-    fused = EnsembleCritic(OBS, ACT, num_qs=3, hidden=8, depth=2, layernorm=layernorm)
-    with torch.no_grad():
-        for norm in fused.norms or []:
-            norm.weight.uniform_(0.5, 1.5)
-            norm.bias.uniform_(-0.5, 0.5)
-    reference = copy.deepcopy(fused)
-    reference.fused = False
-    obs, act = torch.randn(6, OBS), torch.rand(6, ACT).requires_grad_(case == "actor")
-    kwargs = {"detach_params": case == "actor", "members": torch.tensor([2, 0]) if case == "members" else None}
-    if case == "per_member_input":
-        obs, act = torch.randn(3, 6, OBS), torch.randn(3, 6, ACT)
-    weights = torch.randn(2 if case == "members" else 3, 6, 1)
-    outs = []
-    for critic in (fused, reference):
-        q = critic(obs, act, **kwargs)
-        inputs = [act] if case == "actor" else list(critic.parameters())
-        outs.append((q, torch.autograd.grad((q * weights).sum(), inputs)))
-    torch.testing.assert_close(outs[0][0], outs[1][0])
-    for a, b in zip(outs[0][1], outs[1][1]):
-        torch.testing.assert_close(a, b)
-    with torch.no_grad():  # the no-grad path (target critics)
-        torch.testing.assert_close(fused(obs, act, **kwargs), reference(obs, act, **kwargs))
 
 
 def test_members_are_initialised_independently_like_nn_linear():
