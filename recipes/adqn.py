@@ -92,7 +92,7 @@ class Config(OffPolicyConfig):
 
 #: What --smoke changes (fields left at their defaults): a budget of seconds (tests/test_adqn_recipe.py).
 SMOKE = dict(total_env_steps=1500, demos="20", pretrain_steps=3000, eval_every=500, eval_episodes=10, log_every=250,
-             eps_steps=1000, checkpoint_every=1000)
+             eps_steps=1000, checkpoint_every=1000, compile=False)
 
 
 def make_agent(cfg: Config, env, obs_stats=None):
@@ -107,8 +107,8 @@ def make_agent(cfg: Config, env, obs_stats=None):
         qnet, gamma=cfg.gamma, double_dqn=cfg.double_dqn, lambda_margin=cfg.lambda_margin, margin=cfg.margin,
         lambda_l2=cfg.lambda_l2, reward_scale=cfg.reward_scale, lambda_nstep=cfg.lambda_nstep if cfg.n_step > 0 else 0.0,
         loss_function=cfg.loss_function)
-    # θ' ← (1 − τ) θ' + τ θ every C critic steps (τ = 1: DQN's hard copy)
-    updater = Updater(loss, utd_ratio=1, tau=cfg.tau, target_update_period=cfg.target_update_period, lr=cfg.lr)
+    updater = Updater(loss, utd_ratio=1, tau=cfg.tau, target_update_period=cfg.target_update_period, lr=cfg.lr,
+                      compile=cfg.compile)  # θ' ← (1 − τ) θ' + τ θ every C critic steps (τ = 1: DQN's hard copy)
     return policy, loss, updater
 
 

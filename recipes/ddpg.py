@@ -71,7 +71,7 @@ class Config(OffPolicyConfig):
 
 #: What --smoke changes (fields left at their defaults): a budget of seconds (tests/test_recipes.py).
 SMOKE = dict(total_env_steps=1200, warmup_steps=200, hidden=64, batch_size=64, eval_every=400, eval_episodes=10,
-             log_every=200, checkpoint_every=600)
+             log_every=200, checkpoint_every=600, compile=False)
 
 
 def task_options(cfg: Config) -> dict:
@@ -91,7 +91,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
     reward_scale = cfg.reward_scale if cfg.reward_scale is not None else (0.01 if cfg.env == Config.env else 1.0)
     loss = DDPGLoss(actor, critic, gamma=cfg.gamma, lambda_bc=cfg.lambda_bc, q_filter=cfg.q_filter,
                     reward_scale=reward_scale, nstep=cfg.n_step > 0)
-    return actor, policy, loss, Updater(loss, utd_ratio=1, tau=cfg.tau, lr=cfg.lr)
+    return actor, policy, loss, Updater(loss, utd_ratio=1, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile)
 
 
 def main(cfg: Config) -> dict:

@@ -75,10 +75,10 @@ class Config(OffPolicyConfig):
     out: str = "runs/rlpd"
 
 
-#: What --smoke changes (fields left at their defaults): a budget of seconds (tests/test_rlpd_recipe.py).
+#: What --smoke changes (fields left at their defaults): a budget of seconds, eager (compiling costs more than it saves).
 #: A flag given with its default value cannot be told apart from one left unset, so it is overridden too.
 SMOKE = dict(total_env_steps=1000, utd_ratio=4, num_qs=4, hidden=64, batch_size=64, eval_every=250, eval_episodes=20,
-             warmup_steps=50, demos="50", log_every=50, torch_threads=1)
+             warmup_steps=50, demos="50", log_every=50, torch_threads=1, compile=False)
 
 
 #: The default task's options (``--env`` left at its default): why these, in docs/ARCHITECTURE.md.
@@ -103,7 +103,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
                             depth=cfg.depth, layernorm=cfg.layernorm, obs_stats=obs_stats)
     loss = RLPDLoss(actor, critic, num_min_qs=cfg.num_min_qs, gamma=cfg.gamma, backup_entropy=cfg.backup_entropy,
                     alpha_init=cfg.init_temperature, reward_scale=cfg.reward_scale, reward_bias=cfg.reward_bias)
-    return actor, loss, Updater(loss, utd_ratio=cfg.utd_ratio, tau=cfg.tau, lr=cfg.lr)
+    return actor, loss, Updater(loss, utd_ratio=cfg.utd_ratio, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile)
 
 
 def make_sampler(cfg: Config, offline, online):

@@ -66,6 +66,8 @@ class OffPolicyConfig(RunConfig):
     """env steps between train/ and loss/ metrics"""
     torch_threads: int = 1
     """intra-op threads"""
+    compile: bool = True
+    """run the losses through torch.compile (cached on disk by torch; falls back to eager where compiling fails)"""
 
 
 class OffPolicyRun:
@@ -144,7 +146,8 @@ class OffPolicyRun:
                   "demo_transitions": self.num_demo_transitions, **(summary or {}), "eval_history": trainer.history}
         paths = self.run.finish(result)
         rate = "n/a" if final["success_rate"] is None else f"{final['success_rate']:.0%}"
-        print(f"{name} on {cfg.env}: final success rate {rate} after {trainer.env_steps} env steps "
-              f"({result['wall_s']:.0f} s)")
+        minutes, seconds = divmod(round(result["wall_s"]), 60)
+        print(f"{name} on {cfg.env}: final success rate {rate} after {trainer.env_steps} env steps; "
+              f"took {minutes} min {seconds:02d} s")
         print(f"run folder: {cfg.out}  plot: {paths['learning_curve']}")
         return result

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import warnings
 from typing import Callable, Literal
 
 import torch
@@ -22,7 +23,7 @@ from torch import Tensor, nn
 
 from ..agents.loss import RobozooLoss
 
-__all__ = ["Updater", "metric_names", "soft_update_", "tune_malloc"]
+__all__ = ["Updater", "compiled_or_eager", "metric_names", "soft_update_", "tune_malloc"]
 
 AdamImpl = Literal["fused", "foreach", "single"]
 
@@ -30,6 +31,36 @@ AdamImpl = Literal["fused", "foreach", "single"]
 def soft_update_(targets: list[Tensor], sources: list[Tensor], tau: float) -> None:
     """Polyak averaging in place: ``t ← t + τ (s − t)`` for every pair (one fused foreach call)."""
     torch._foreach_lerp_(targets, sources, tau)
+
+
+def compiled_or_eager(fn: Callable[[TensorDictBase], TensorDictBase]) -> Callable[[TensorDictBase], TensorDictBase]:
+    """``torch.compile(fn)``, falling back to ``fn`` itself if the first compiled call fails.
+
+    The first call runs compiled; if that raises (no C++ compiler, an op inductor cannot
+    lower, ...), the same call runs eager: if eager raises too, that error is the caller's
+    (a bad batch) and propagates; if not, a warning names the compile error and every later
+    call runs eager. Compiled graphs are cached on disk by torch (inductor's FX graph cache),
+    so a second run of the same shapes skips most of the warm-up.
+    """
+    compiled = torch.compile(fn)
+    state = {"fn": None}
+
+    def call(td: TensorDictBase) -> TensorDictBase:
+        if state["fn"] is not None:
+            return state["fn"](td)
+        try:
+            out = compiled(td)
+        except Exception as compile_error:  # noqa: BLE001 - any compile failure; eager decides what is real
+            out = fn(td)
+            warnings.warn(f"torch.compile failed on {getattr(fn, '__qualname__', fn)} ({type(compile_error).__name__}: "
+                          f"{str(compile_error).splitlines()[0] if str(compile_error) else ''}); running eager instead",
+                          RuntimeWarning, stacklevel=2)
+            state["fn"] = fn
+            return out
+        state["fn"] = compiled
+        return out
+
+    return call
 
 
 def metric_names(out: TensorDictBase) -> dict[str, Tensor]:
@@ -79,7 +110,9 @@ class Updater:
             (multi-tensor) or ``"single"`` (per-tensor loop).
         actor_every: take the actor and temperature steps every this many :meth:`step` calls
             (1 for SAC/RLPD; DDPG/TD3-style delays use more).
-        compile: wrap the critic loss and the actor loss in ``torch.compile`` (off by default).
+        compile: run the critic loss and the actor loss (forward and backward) through
+            ``torch.compile`` (:func:`compiled_or_eager`: where compiling fails, e.g. without a
+            C++ toolchain, it warns once and runs eager).
         target_update_period: update the targets after every this many critic steps (1:
             Polyak after each, as SAC/RLPD/DDPG; DQN's hard copy every ``C`` steps is
             ``tau=1, target_update_period=C``).
@@ -130,8 +163,8 @@ class Updater:
         self._critic_loss = loss_module.critic_loss
         self._actor_loss = loss_module.actor_loss if self.actor_optimizer is not None else None
         if compile:
-            self._critic_loss = torch.compile(self._critic_loss)
-            self._actor_loss = torch.compile(self._actor_loss) if self._actor_loss is not None else None
+            self._critic_loss = compiled_or_eager(self._critic_loss)
+            self._actor_loss = compiled_or_eager(self._actor_loss) if self._actor_loss is not None else None
 
     @staticmethod
     def _target_tensors(loss_module: RobozooLoss) -> tuple[list[Tensor], list[Tensor]]:
