@@ -92,7 +92,7 @@ class Config(OffPolicyConfig):
 
 #: What --smoke changes (fields left at their defaults): a budget of seconds (tests/test_adqn_recipe.py).
 SMOKE = dict(total_env_steps=1500, demos="20", pretrain_steps=3000, eval_every=500, eval_episodes=10, log_every=250,
-             eps_steps=1000, checkpoint_every=1000, compile=False)
+             eps_steps=1000, checkpoint_every=1000)
 
 
 def make_agent(cfg: Config, env, obs_stats=None):

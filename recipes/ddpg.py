@@ -71,7 +71,7 @@ class Config(OffPolicyConfig):
 
 #: What --smoke changes (fields left at their defaults): a budget of seconds (tests/test_recipes.py).
 SMOKE = dict(total_env_steps=1200, warmup_steps=200, hidden=64, batch_size=64, eval_every=400, eval_episodes=10,
-             log_every=200, checkpoint_every=600, compile=False)
+             log_every=200, checkpoint_every=600)
 
 
 def task_options(cfg: Config) -> dict:

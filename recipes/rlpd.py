@@ -72,6 +72,7 @@ class Config(OffPolicyConfig):
     checkpoint_every: int = 1000
     log_every: int = 250
     torch_threads: int = 2
+    compile: bool = True
     out: str = "runs/rlpd"
 
 

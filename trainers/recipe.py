@@ -66,7 +66,7 @@ class OffPolicyConfig(RunConfig):
     """env steps between train/ and loss/ metrics"""
     torch_threads: int = 1
     """intra-op threads"""
-    compile: bool = True
+    compile: bool = False
     """run the losses through torch.compile (cached on disk by torch; falls back to eager where compiling fails)"""
 
 
