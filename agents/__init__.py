@@ -24,7 +24,8 @@ from .rlpd import RLPDLoss, random_subset, subset_min
 from .dqn import (ADQNLoss, AnnealedEGreedyModule, DiscreteBCLoss, GreedyQValueModule, large_margin_loss,
                   make_dqn_policy, make_qnet)
 from .ddpg import DDPGLoss, make_ddpg_actor, make_ddpg_exploration
-from .dynamics import (DYNAMICS_MODELS, ArmKinematicsDynamics, DynamicsModel, GPDynamics, NNDynamics, SVRDynamics,
+from .dynamics import (DYNAMICS_MODELS, ArmKinematicsDynamics, DynamicsModel, GPDynamics, LearnedDynamics, NNDynamics,
+                       SVRDynamics,
                        arm_transitions, make_dynamics, random_transitions)
 from .planners import (ArmReward, ArmSearch, BatchedCMAES, CMAESPlanner, DynamicsModelEnv, HeldActionPolicy,
                        arm_observation_slices, cmaes_minimize, make_arm_planner)
@@ -57,6 +58,7 @@ __all__ = [
     "DYNAMICS_MODELS",
     "ArmKinematicsDynamics",
     "DynamicsModel",
+    "LearnedDynamics",
     "GPDynamics",
     "NNDynamics",
     "SVRDynamics",

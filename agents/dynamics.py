@@ -9,7 +9,7 @@ Every model follows one interface, :class:`DynamicsModel`:
   next observation ``[..., D]`` and its standard deviation (or ``None`` where the model has
   no uncertainty, or ``with_std=False``).
 
-The models regress the residual ``Δ = s' − s`` (Deisenroth & Rasmussen 2011, PILCO,
+The learned ones (:class:`LearnedDynamics`) regress the residual ``Δ = s' − s`` (Deisenroth & Rasmussen 2011, PILCO,
 Sec. 2.1), on standardised inputs ``[s, a]`` and standardised outputs, with one output per
 state dimension. Output dimensions whose residual is constant in the data (the target
 position of a reaching task) are predicted as that constant and not regressed.
@@ -24,6 +24,7 @@ position of a reaching task) are predicted as that constant and not regressed.
 - :class:`SVRDynamics`: scikit-learn's RBF ``SVR``, one per output dimension.
 - :class:`ArmKinematicsDynamics`: the ideal one-step model of a zoo arm from its kinematics
   (no fitting), the oracle model the planners are tested with.
+- :class:`JointLimitedDynamics`: a learned model fed the joint step the controller commands.
 
 :func:`make_dynamics` builds one by name (``"gp"``, ``"nn"``, ``"svr"``, ``"kinematics"``).
 
@@ -57,6 +58,7 @@ from .networks import EnsembleLinear
 
 __all__ = [
     "DynamicsModel",
+    "LearnedDynamics",
     "GPDynamics",
     "NNDynamics",
     "SVRDynamics",
@@ -78,6 +80,40 @@ def _key_name(key: str | tuple[str, ...]) -> str:
 class DynamicsModel(nn.Module, abc.ABC):
     """The one dynamics-model interface: ``fit(transitions)``, ``predict(obs, action)``.
 
+    Attributes:
+        obs_dim, action_dim: ``D`` and ``A``, set by :meth:`fit` (``None`` before).
+    """
+
+    #: the model's name in :data:`DYNAMICS_MODELS` (and error messages)
+    name: str = "model"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.obs_dim: int | None = None
+        self.action_dim: int | None = None
+
+    @property
+    def fitted(self) -> bool:
+        """Whether :meth:`fit` has run."""
+        return self.obs_dim is not None
+
+    @abc.abstractmethod
+    def fit(self, transitions: TensorDictBase) -> "DynamicsModel":
+        """Fit the model to flat transitions (batch ``[N]``: ``observation [N, D]``, ``action [N, A]``,
+        ``("next", "observation") [N, D]``); returns ``self``."""
+
+    @abc.abstractmethod
+    def predict(self, obs: Tensor, action: Tensor, *, with_std: bool = True) -> tuple[Tensor, Tensor | None]:
+        """Mean next observation ``[..., D]`` and its std ``[..., D]`` (or ``None``)."""
+
+    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
+        """The mean next observation (so the model is a module of a TensorDictModule)."""
+        return self.predict(obs, action, with_std=False)[0]
+
+
+class LearnedDynamics(DynamicsModel):
+    """A regressor of ``(s[input_dims], a) → s' − s`` on standardised data (the GP, NN and SVR models).
+
     Subclasses implement :meth:`_fit` and :meth:`_predict` on standardised tensors; this base
     validates the data, standardises inputs ``x = [s[input_dims], a]`` and residuals
     ``Δ = s' − s``, drops constant output dimensions, and undoes the scaling.
@@ -87,26 +123,14 @@ class DynamicsModel(nn.Module, abc.ABC):
             is still predicted.
 
     Attributes:
-        obs_dim, action_dim: ``D`` and ``A``, set by :meth:`fit` (``None`` before).
         learned_dims: ``[D]`` bool, the output dimensions regressed (the others are constant).
     """
-
-    #: the model's name in :data:`DYNAMICS_MODELS` (and error messages)
-    name: str = "model"
 
     def __init__(self, *, input_dims: Sequence[int] | None = None) -> None:
         super().__init__()
         self.input_dims = None if input_dims is None else [int(i) for i in input_dims]
-        self.obs_dim: int | None = None
-        self.action_dim: int | None = None
         for buf in ("x_mean", "x_std", "y_mean", "y_std", "learned_dims"):
             self.register_buffer(buf, None)
-
-    # -- public API ------------------------------------------------------------------------------
-    @property
-    def fitted(self) -> bool:
-        """Whether :meth:`fit` has run."""
-        return self.obs_dim is not None
 
     def fit(self, transitions: TensorDictBase) -> "DynamicsModel":
         """Fit the model to flat transitions (returns ``self``).
@@ -171,10 +195,6 @@ class DynamicsModel(nn.Module, abc.ABC):
         mean = (s + delta).reshape(*lead, self.obs_dim).to(obs.dtype)
         return mean, None if std is None else std.reshape(*lead, self.obs_dim).to(obs.dtype)
 
-    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
-        """The mean next observation (so the model is a module of a TensorDictModule)."""
-        return self.predict(obs, action, with_std=False)[0]
-
     # -- what a model implements -----------------------------------------------------------------
     @abc.abstractmethod
     def _fit(self, x: Tensor, y: Tensor) -> None:
@@ -233,7 +253,7 @@ def _kernel(kind: str, a: Tensor, b: Tensor) -> Tensor:
     return (1.0 + r + r.square() / 3.0) * torch.exp(-r)
 
 
-class GPDynamics(DynamicsModel):
+class GPDynamics(LearnedDynamics):
     """Exact GP regression of each residual dimension (independent GPs, one GPyTorch batch GP).
 
     ``Δ_d ~ GP(c_d, σ_d² k(x, x'; ℓ_d)) + N(0, σ_{ε,d}²)`` with ARD length-scales ``ℓ_d``
@@ -257,7 +277,7 @@ class GPDynamics(DynamicsModel):
         dtype: of the hyperparameter fit (a fit that loses positive definiteness in float32 is
             redone in float64, with a warning).
             The cached ``α`` is always solved in float64.
-        input_dims: see :class:`DynamicsModel`.
+        input_dims: see :class:`LearnedDynamics`.
         seed: for ``hyper_subset``.
     """
 
@@ -387,7 +407,7 @@ class GPDynamics(DynamicsModel):
 
 
 # -- neural network (ensemble) ---------------------------------------------------------------------
-class NNDynamics(DynamicsModel):
+class NNDynamics(LearnedDynamics):
     """An MLP residual model, or a PETS-style ensemble of ``E`` MLPs (Chua et al. 2018).
 
     The ``E`` members are one batched module (:class:`~robozoo.agents.networks.EnsembleLinear`,
@@ -403,7 +423,7 @@ class NNDynamics(DynamicsModel):
         probabilistic: Gaussian heads (PETS' "PE" model).
         steps: Adam steps; batch_size: minibatch per member; lr, weight_decay: Adam's.
         bootstrap: resample the data per member (only with ``E > 1``).
-        input_dims: see :class:`DynamicsModel`.
+        input_dims: see :class:`LearnedDynamics`.
         seed: initialisation, bootstraps and minibatches.
     """
 
@@ -476,7 +496,7 @@ class NNDynamics(DynamicsModel):
 
 
 # -- support vector regression ---------------------------------------------------------------------
-class SVRDynamics(DynamicsModel):
+class SVRDynamics(LearnedDynamics):
     """scikit-learn's ``SVR`` (RBF kernel), one per output dimension, on standardised data.
 
     Fitting is scikit-learn's (libsvm). Prediction is the fitted SVRs' own decision function
@@ -490,7 +510,7 @@ class SVRDynamics(DynamicsModel):
 
     Args:
         C, epsilon, gamma: ``sklearn.svm.SVR``'s (``epsilon`` in standardised output units).
-        input_dims: see :class:`DynamicsModel`.
+        input_dims: see :class:`LearnedDynamics`.
     """
 
     name = "svr"
@@ -569,11 +589,6 @@ class ArmKinematicsDynamics(DynamicsModel):
         eef = torch.from_numpy(self.arm.fk(q.numpy())[..., :3, 3])
         return torch.cat([q, eef, obs[..., n + 3 :].double()], -1).to(obs.dtype), None
 
-    def _fit(self, x: Tensor, y: Tensor) -> None:  # pragma: no cover - fit is overridden
-        raise RuntimeError("ArmKinematicsDynamics has nothing to fit")
-
-    def _predict(self, x: Tensor, with_std: bool):  # pragma: no cover - predict is overridden
-        raise RuntimeError("ArmKinematicsDynamics.predict works on raw observations")
 
 
 class JointLimitedDynamics(DynamicsModel):
@@ -593,8 +608,8 @@ class JointLimitedDynamics(DynamicsModel):
     """
 
     def __init__(self, model: DynamicsModel, low: Sequence[float], high: Sequence[float], max_delta: float) -> None:
-        super().__init__(input_dims=model.input_dims)
-        self.model, self.max_delta = model, float(max_delta)
+        super().__init__()
+        self.model, self.max_delta, self.input_dims = model, float(max_delta), model.input_dims
         self.name = model.name
         self.register_buffer("_low", torch.as_tensor(np.asarray(low), dtype=torch.float32))
         self.register_buffer("_high", torch.as_tensor(np.asarray(high), dtype=torch.float32))
@@ -626,12 +641,6 @@ class JointLimitedDynamics(DynamicsModel):
         if not self.fitted:
             self.model.predict(obs, action, with_std=with_std)  # raises the inner model's "called before fit"
         return self.model.predict(obs, self.effective_action(obs, action), with_std=with_std)
-
-    def _fit(self, x: Tensor, y: Tensor) -> None:  # pragma: no cover - fit is overridden
-        raise RuntimeError("JointLimitedDynamics fits its inner model")
-
-    def _predict(self, x: Tensor, with_std: bool):  # pragma: no cover - predict is overridden
-        raise RuntimeError("JointLimitedDynamics predicts with its inner model")
 
 
 #: name -> class, for :func:`make_dynamics`
