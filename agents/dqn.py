@@ -346,7 +346,6 @@ class ADQNLoss(_DiscreteLossBase):
             (also written into ``td`` under ``tensor_keys.priority``).
         """
         k = self.tensor_keys
-        B = td.batch_size[0]
         obs = self._read(td, k.observation)
         q_all = self._q_values(self.value_network, obs)  # Q(s, ·)  [B, |A|]
         a = self._action_index(td, q_all.shape[-1])

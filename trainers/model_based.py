@@ -11,7 +11,7 @@ import time
 from typing import Callable
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
 from ..agents.dynamics import DynamicsModel
