@@ -47,6 +47,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Sequence
 
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -325,6 +326,12 @@ class RobosuiteEnv(RobozooEnv):
     def _observe(self, obs: dict[str, np.ndarray], *, reward: float | None, terminated: bool) -> TensorDictBase:
         """Write one step's entries into the buffers and wrap them in a TensorDict."""
         buf, data = self._buf, self._sim.data
+        # robosuite's last mj_step left the poses one physics substep behind qpos (mj_step
+        # computes kinematics before integrating). Bring them up to the state: eef_pose is
+        # then the pose the controller starts the next step from (its set_goal runs after a
+        # sim.forward()), which MimicGen's commanded target poses are relative to. Physics is
+        # unchanged: the next step's sim.forward() recomputes every derived quantity anyway.
+        mujoco.mj_kinematics(self._sim.model._model, data._data)
         for key, sl in self._obs_slices:
             buf[sl] = obs[key]
         eef = self._view("eef_pose")
@@ -432,6 +439,56 @@ class RobosuiteEnv(RobozooEnv):
             )
         frame = sim.render(width=width, height=height, camera_name=camera)
         return np.ascontiguousarray(frame[::-1])  # MuJoCo returns rows bottom-up
+
+    def controller_frames(self) -> list[dict[str, Any]]:
+        """How each arm's action drives it, per arm in ``arm_names`` order, for demo generation.
+
+        Each entry: ``pose`` and ``gripper`` (``[start, end)`` of the arm's pose delta and
+        gripper command inside the flat action; ``gripper`` ``None`` without one), and for a
+        delta-pose controller (OSC_POSE) ``base_rotation`` (the world rotation of the frame
+        the deltas are read in: the arm's base with robosuite 1.5's ``input_ref_frame="base"``,
+        the identity for ``"world"``), ``pos_scale`` and ``rot_scale`` (metres / radians per
+        unit action, from ``output_max``). MimicGen maps commanded poses to actions and back
+        with them (:mod:`robozoo.collectors.mimicgen.poses`).
+
+        Raises:
+            ValueError: an arm's controller is not an absolute-scale delta pose controller.
+        """
+        frames, offset = [], 0
+        for robot in self._env.robots:
+            cc = robot.composite_controller
+            for arm in robot.arms:
+                ctrl = cc.part_controllers[arm]
+                start, end = cc._action_split_indexes[arm]
+                grip = cc._action_split_indexes.get(f"{arm}_gripper")
+                entry: dict[str, Any] = {
+                    "pose": [offset + start, offset + end],
+                    "gripper": None if grip is None else [offset + grip[0], offset + grip[1]],
+                }
+                if getattr(ctrl, "input_type", None) != "delta" or end - start != 6:
+                    raise ValueError(
+                        f"{self.spec}: arm {arm!r} uses {type(ctrl).__name__} (input_type "
+                        f"{getattr(ctrl, 'input_type', None)!r}, {end - start} action dims); demo generation needs a "
+                        "6-D delta pose controller: make the env with controller='OSC_POSE'"
+                    )
+                scale = (np.asarray(ctrl.output_max) - np.asarray(ctrl.output_min)) / (
+                    np.asarray(ctrl.input_max) - np.asarray(ctrl.input_min)
+                )
+                if not (np.allclose(scale[:3], scale[0]) and np.allclose(scale[3:], scale[3])):
+                    raise ValueError(f"{self.spec}: arm {arm!r} scales its axes unequally ({scale.tolist()})")
+                base = np.asarray(ctrl.origin_ori) if ctrl.input_ref_frame == "base" else np.eye(3)
+                entry.update(base_rotation=base.tolist(), pos_scale=float(scale[0]), rot_scale=float(scale[3]))
+                frames.append(entry)
+            offset += robot.action_dim
+        return frames
+
+    def dataset_meta(self) -> dict[str, Any]:
+        meta = super().dataset_meta()
+        try:
+            meta["controller_frames"] = self.controller_frames()
+        except ValueError:  # not a delta pose controller: nothing for MimicGen to record
+            pass
+        return meta
 
     @property
     def robosuite_env(self) -> Any:

@@ -68,6 +68,9 @@ _LAYOUT: dict[tuple[str, ...], tuple[str, str]] = {
     ("next", "truncated"): ("truncated", "flag"),
     ("next", "success"): ("success", "flag"),
     ("eef_pose",): ("datagen_info/eef_pose", "eef"),
+    # the pose each step's action commands (MimicGen's target_pose), set by
+    # robozoo.collectors.mimicgen.add_target_poses from the action and the controller frame
+    ("target_pose",): ("datagen_info/target_pose", "eef"),
     ("object_poses",): ("datagen_info/object_poses", "split"),
     ("subtask_signals",): ("datagen_info/subtask_term_signals", "split"),
 }
@@ -208,8 +211,7 @@ def _write_demo(g: h5py.Group, ep: TensorDictBase, meta: dict, compress: bool, p
                            fix="rewards and done flags are [T, 1]")
             put(where, arr.reshape(T).astype(np.uint8) if codec == "flag" else arr.reshape(T))
         elif codec == "eef":
-            put(where, arr[:, 0] if arr.ndim == 4 and arr.shape[1] == 1 else arr)
-            put("datagen_info/target_pose", arr[:, 0] if arr.ndim == 4 and arr.shape[1] == 1 else arr)
+            put(where, arr[:, 0] if arr.ndim == 4 and arr.shape[1] == 1 else arr)  # one arm: MimicGen's (T, 4, 4)
         elif codec == "split":
             n = arr.shape[1] if arr.ndim >= 2 else 0
             labels = names[key] or [f"{key[0]}_{j}" for j in range(n)]
@@ -565,9 +567,10 @@ class _RobomimicLayout:
 
     def _datagen(self, demo: _Demo, ep: dict) -> None:
         T, dg = demo.T, "datagen_info"
-        if demo.has(f"{dg}/eef_pose"):
-            eef = demo.array(f"{dg}/eef_pose").astype(np.float32)
-            ep["eef_pose"] = eef[:, None] if eef.ndim == 3 else eef
+        for key in ("eef_pose", "target_pose"):
+            if demo.has(f"{dg}/{key}"):
+                pose = demo.array(f"{dg}/{key}").astype(np.float32)
+                ep[key] = pose[:, None] if pose.ndim == 3 else pose
         signals = []
         for field, key in (("object_poses", "object_names"), ("subtask_term_signals", "subtask_names")):
             names = demo.keys(f"{dg}/{field}") if demo.has(f"{dg}/{field}") else []

@@ -108,7 +108,9 @@ def test_on_disk_layout_is_robomimic_and_mimicgen(tmp_path):
         assert d["actions"].shape == (5, 8) and d["rewards"].shape == (5,) and d["states"].dtype == np.float64
         assert d["dones"].dtype == np.uint8 and d["dones"][()].tolist() == [0, 0, 0, 0, 1]
         dg = d["datagen_info"]
-        assert dg["eef_pose"].shape == (5, 2, 4, 4) and dg["target_pose"].shape == (5, 2, 4, 4)
+        assert dg["eef_pose"].shape == (5, 2, 4, 4)
+        # no commanded pose in the episode: none is made up (the achieved pose is not MimicGen's target)
+        assert "target_pose" not in dg
         assert sorted(dg["object_poses"].keys()) == ["bin", "cube", "lid"]
         np.testing.assert_array_equal(dg["object_poses/bin"][()], episodes[0]["object_poses"][:, 1].numpy())
         assert dg["subtask_term_signals/grasp"].dtype.kind == "i"

@@ -76,8 +76,12 @@ def test_keys_dtypes_shapes(lift):
         assert torch.allclose(rot @ rot.transpose(-1, -2), eye, atol=1e-5), f"{key} rotation is not orthonormal"
         assert torch.equal(td[key][..., 3, :], torch.tensor([0.0, 0.0, 0.0, 1.0]).expand_as(td[key][..., 3, :])), key
     layout = dict(lift.observation_layout)
-    assert torch.allclose(td["eef_pose"][:, 0, :3, 3], td["observation"][:, layout["robot0_eef_pos"]], atol=1e-6)
-    assert torch.allclose(td["object_poses"][:, 0, :3, 3], td["observation"][:, layout["cube_pos"]], atol=1e-6)
+    # robosuite's own eef_pos observable is read one physics substep (2 ms) behind the state; eef_pose
+    # is brought up to it (the pose the controller plans the next step from): equal at reset, ~1 mm apart after
+    eef, observed = td["eef_pose"][:, 0, :3, 3], td["observation"][:, layout["robot0_eef_pos"]]
+    assert torch.allclose(eef[0], observed[0], atol=1e-6) and torch.allclose(eef, observed, atol=3e-3)
+    cube, observed = td["object_poses"][:, 0, :3, 3], td["observation"][:, layout["cube_pos"]]  # the same lag
+    assert torch.allclose(cube[0], observed[0], atol=1e-6) and torch.allclose(cube, observed, atol=3e-3)
     assert torch.allclose(td["gripper"][:, 0], td["observation"][:, layout["robot0_gripper_qpos"]], atol=1e-6)
     # robosuite tasks never terminate; truncation at the horizon only
     assert not td["next", "terminated"].any(), "Lift must not terminate"

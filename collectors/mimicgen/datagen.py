@@ -1,0 +1,344 @@
+"""Generation runs: source demos in, ``demo.hdf5`` / ``demo_failed.hdf5`` / ``stats.json`` out.
+
+Attempts run in chunks on worker processes (``workers``; 0 runs them in this process), or on
+Ray (``backend="ray"``: ``ray.init(num_cpus=workers)`` locally, or an existing cluster with
+``ray_address``). Each worker builds its own env and reads the sources once. A chunk's
+attempts are seeded by ``(seed, chunk)``, so a run's data does not depend on which worker
+ran what, and a chunk lost with a dead worker is simply run again (and counted in
+``stats["worker_failures"]``). Results are written atomically every ``save_every``
+successes and at the end, so an interrupted run leaves valid files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import h5py
+import numpy as np
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from .generate import Attempt, MimicGenPolicy, generate_attempt, rollout
+from .source import add_target_poses, load_sources
+from .spec import TaskSpec
+
+__all__ = ["collect_sources", "generate", "demo_noise_attempt"]
+
+
+def collect_sources(env, expert, n: int, *, tail: int = 10, max_attempts: int | None = None) -> list:
+    """``n`` successful expert episodes as MimicGen sources, with ``target_pose``.
+
+    Each episode stops ``tail`` steps after its first success (robomimic's demos end once
+    the task is done; a source that goes on holding would make every generated demo hold
+    as long, and cost the env steps).
+    """
+    frames, out, tried = env.controller_frames(), [], 0
+    max_attempts = max_attempts or 4 * n
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        while len(out) < n and tried < max_attempts:
+            tried += 1
+            ep, ok = rollout(env, expert, lambda t, first: first is not None and t > first + tail)
+            if ok:
+                out.append(add_target_poses(ep, frames))
+    if len(out) < n:
+        raise RuntimeError(f"collect_sources kept {len(out)}/{n} source demos after {tried} episodes on "
+                           f"{env.spec}: the expert's success rate is too low; raise max_attempts or check it")
+    return out
+
+
+def demo_noise_attempt(env, source, frames, rng: np.random.Generator, sigma: float = 0.05) -> Attempt:
+    """The Demo-Noise baseline (DexMimicGen, Jiang et al. 2024): replay a source's actions,
+    with N(0, σ²) noise on the pose dims, from a *new* initial state; no re-targeting."""
+    t0 = time.perf_counter()
+    pose_dims = np.concatenate([np.arange(*f["pose"]) for f in frames])
+    actions = iter(source.actions)
+
+    def act(td):
+        a = next(actions).copy()
+        a[pose_dims] = np.clip(a[pose_dims] + sigma * rng.standard_normal(len(pose_dims)), -1.0, 1.0)
+        return td.set("action", torch.as_tensor(a, dtype=torch.float32))
+
+    ep, ok = rollout(env, act, lambda t, first: t >= len(source.actions))
+    return Attempt(add_target_poses(ep, frames), ok, [0], time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------- workers
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_setup(job: dict) -> dict:
+    """This process's env and sources (built once per process and job)."""
+    key = json.dumps({k: job[k] for k in ("sources", "env", "env_kwargs")}, sort_keys=True, default=str)
+    if _WORKER.get("key") != key:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        torch.set_num_threads(1)
+        from ...envs import make_env
+
+        env = make_env(job["env"], **job["env_kwargs"])
+        frames = env.controller_frames()
+        sources, _ = load_sources(job["sources"], job["spec"], frames=frames)
+        _WORKER.update(key=key, env=env, frames=frames, sources=sources)
+    return _WORKER
+
+
+def _run_chunk(job: dict, chunk: int, n: int) -> list[tuple]:
+    """``n`` attempts, seeded by ``(seed, chunk)``; returns (episode, success, src_inds, seconds) tuples."""
+    if chunk in job.get("die_on_chunks", ()):  # fault injection for tests: the worker dies mid-run
+        os._exit(13)
+    w = _worker_setup(job)
+    env, frames, sources, spec = w["env"], w["frames"], w["sources"], job["spec"]
+    rng = np.random.default_rng([job["seed"], chunk])
+    env.set_seed(int(rng.integers(2**31)))
+    out = []
+    if job["method"] == "demo_noise":
+        for _ in range(n):
+            j = int(rng.integers(len(sources)))
+            a = demo_noise_attempt(env, sources[j], frames, rng, job["noise"])
+            a.src_demo_inds = [j]
+            out.append((a.episode, a.success, a.src_demo_inds, a.seconds))
+        return out
+    policy = MimicGenPolicy(sources, spec, env.object_names, frames, env.action_spec.shape[-1], rng)
+    for _ in range(n):
+        a = generate_attempt(env, policy, frames)
+        out.append((a.episode, a.success, a.src_demo_inds, a.seconds))
+    return out
+
+
+class _LocalPool:
+    """Chunks on a ProcessPoolExecutor (or inline with 0 workers), restarted if a worker dies."""
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.pool = self._new() if workers > 0 else None
+
+    def _new(self):
+        import multiprocessing as mp
+
+        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+
+    def submit(self, fn, *args):
+        if self.pool is None:
+            from concurrent.futures import Future
+
+            f = Future()
+            try:
+                f.set_result(fn(*args))
+            except Exception as e:  # noqa: BLE001 - handed to the caller through the future
+                f.set_exception(e)
+            return f
+        return self.pool.submit(fn, *args)
+
+    def restart(self):
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.pool = self._new()
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _RayPool:
+    """The same chunks as Ray tasks (one CPU each); a lost worker's task is resubmitted."""
+
+    def __init__(self, workers: int, address: str | None):
+        try:
+            import ray
+        except ImportError as e:
+            raise ImportError("backend='ray' needs ray: pip install 'ray==2.53.0' (make venv installs it)") from e
+        self.ray = ray
+        if not ray.is_initialized():
+            ray.init(address=address, num_cpus=None if address else max(workers, 1), include_dashboard=False,
+                     log_to_driver=False)
+        self.remote = ray.remote(num_cpus=1, max_retries=0)(_run_chunk)
+
+    def submit(self, fn, *args):
+        return self.remote.remote(*args).future()
+
+    def restart(self):
+        pass
+
+    def close(self):
+        pass
+
+
+# ----------------------------------------------------------------------------- the run
+def _write(path: Path, episodes: list, meta: dict, inds: list[list[int]]) -> None:
+    """Atomically (re)write a generated-demo file: robomimic layout + datagen_info + src_demo_inds."""
+    from ...replay import write_demos
+
+    tmp = path.with_name(path.name + ".partial")
+    write_demos(tmp, episodes, meta)
+    with h5py.File(tmp, "r+") as f:
+        for i, ind in enumerate(inds):
+            f[f"data/demo_{i}"].create_dataset("src_demo_inds", data=np.asarray(ind, dtype=np.int64))
+    os.replace(tmp, path)
+
+
+def generate(
+    sources: str | os.PathLike,
+    num_demos: int,
+    out: str | os.PathLike,
+    spec: TaskSpec,
+    *,
+    env_kwargs: dict | None = None,
+    workers: int = 1,
+    backend: str = "process",
+    ray_address: str | None = None,
+    seed: int = 0,
+    guarantee: bool = True,
+    max_attempts: int | None = None,
+    chunk_size: int = 4,
+    keep_failed: bool = True,
+    max_failed: int = 50,
+    save_every: int = 100,
+    method: str = "mimicgen",
+    noise: float = 0.05,
+    progress: Callable[[dict], None] | None = None,
+    die_on_chunks: Sequence[int] = (),
+) -> dict:
+    """Generate ``num_demos`` demos from the sources in ``sources`` into folder ``out``.
+
+    Args:
+        sources: an HDF5 file of source demos with datagen info.
+        num_demos: successes wanted (``guarantee``) or attempts made (not ``guarantee``).
+        out: folder for ``demo.hdf5``, ``demo_failed.hdf5`` and ``stats.json``.
+        spec: the task spec (:func:`~.spec.task_spec`).
+        env_kwargs: options of ``make_env(spec.env, ...)`` (default: the sources' ``env_kwargs``).
+        workers: worker processes (0: run in this process).
+        backend: ``"process"`` or ``"ray"``.
+        seed: the run's seed (chunk ``c`` uses ``(seed, c)``).
+        guarantee: go on until ``num_demos`` successes (bounded by ``max_attempts``,
+            default ``20 * num_demos``).
+        chunk_size: attempts per task sent to a worker.
+        keep_failed: write up to ``max_failed`` failed attempts to ``demo_failed.hdf5``.
+        save_every: rewrite the outputs after every this many new successes.
+        method: ``"mimicgen"``, or ``"demo_noise"`` (the baseline: replay a source's actions
+            with ``noise`` from a new initial state).
+        progress: called with the running stats after each chunk.
+
+    Returns:
+        the stats (also written to ``stats.json``): attempts, successes, generation rate,
+        episode lengths, wall time, time per generated demo, env steps per second.
+    """
+    from ...replay import read_demos
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if backend not in ("process", "ray"):
+        raise ValueError(f"backend must be 'process' or 'ray', got {backend!r}")
+    if method not in ("mimicgen", "demo_noise"):
+        raise ValueError(f"method must be 'mimicgen' or 'demo_noise', got {method!r}")
+    _, meta = read_demos(sources)  # read once here: a bad file fails before any worker starts
+    load_sources(sources, spec)  # the same checks the workers make (datagen info, signals, names)
+    env_kwargs = dict(env_kwargs if env_kwargs is not None else (meta.get("env_args") or {}).get("env_kwargs") or {})
+    job = dict(sources=str(sources), env=spec.env, env_kwargs=env_kwargs, spec=spec, seed=seed, method=method,
+               noise=noise, die_on_chunks=tuple(die_on_chunks))
+    max_attempts = max_attempts or (20 * num_demos if guarantee else num_demos)
+    pool = _RayPool(workers, ray_address) if backend == "ray" else _LocalPool(workers)
+    good, good_inds, bad, bad_inds = [], [], [], []
+    stats: dict[str, Any] = dict(method=method, task=spec.env, num_sources=None, attempts=0, successes=0,
+                                 worker_failures=0, workers=workers, backend=backend, seed=seed)
+    lengths, env_steps, t0, next_save = [], 0, time.perf_counter(), save_every
+    meta_out = {k: v for k, v in meta.items() if k != "demos"}
+    chunks_sent, running = 0, {}
+
+    def target_reached():
+        return (len(good) >= num_demos) if guarantee else (stats["attempts"] >= num_demos)
+
+    lost_errors = (BrokenProcessPool, *_ray_lost_errors())
+    retry_job = {**job, "die_on_chunks": ()}  # injected faults hit a chunk's first run only
+
+    def send(chunk=None):
+        nonlocal chunks_sent
+        retry = chunk is not None
+        if chunk is None:
+            chunk, chunks_sent = chunks_sent, chunks_sent + 1
+        running[pool.submit(_run_chunk, retry_job if retry else job, chunk, chunk_size)] = chunk
+
+    try:
+        for _ in range(max(workers, 1) * 2):
+            send()
+        while running:
+            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            lost = []
+            for fut in done:
+                chunk = running.pop(fut)
+                try:
+                    results = fut.result()
+                except lost_errors as e:  # a worker died: run its chunk again
+                    stats["last_worker_failure"] = f"chunk {chunk}: {type(e).__name__}"
+                    lost.append(chunk)
+                    continue
+                for ep, ok, inds, seconds in results:
+                    if target_reached() or stats["attempts"] >= max_attempts:
+                        break
+                    stats["attempts"] += 1
+                    env_steps += ep.batch_size[0]
+                    if ok:
+                        good.append(ep), good_inds.append(inds), lengths.append(ep.batch_size[0])
+                    elif keep_failed and len(bad) < max_failed:
+                        bad.append(ep), bad_inds.append(inds)
+            if lost:
+                stats["worker_failures"] += 1
+                pool.restart()
+                for f in list(running):  # the pool went down with them: resubmit everything in flight
+                    lost.append(running.pop(f))
+                stats["chunks_rerun"] = stats.get("chunks_rerun", 0) + len(lost)
+                for chunk in lost:
+                    send(chunk)
+            _fill_stats(stats, good, lengths, env_steps, time.perf_counter() - t0)
+            if progress is not None:
+                progress(dict(stats))
+            if len(good) >= next_save and good:
+                _write(out / "demo.hdf5", good[:num_demos], meta_out, good_inds[:num_demos])
+                next_save = len(good) + save_every
+            busy = len(running)
+            while not (target_reached() or stats["attempts"] + busy * chunk_size >= max_attempts) and busy < max(
+                    workers, 1) * 2:
+                send()
+                busy += 1
+    finally:
+        pool.close()
+    if good:
+        _write(out / "demo.hdf5", good[:num_demos], meta_out, good_inds[:num_demos])
+    if keep_failed and bad:
+        _write(out / "demo_failed.hdf5", bad, meta_out, bad_inds)
+    _fill_stats(stats, good, lengths, env_steps, time.perf_counter() - t0)
+    stats["num_sources"] = len(meta.get("demos") or [])
+    stats["demos_written"] = min(len(good), num_demos)
+    (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+    if guarantee and len(good) < num_demos:
+        raise RuntimeError(f"generated {len(good)}/{num_demos} demos in {stats['attempts']} attempts (generation "
+                           f"rate {stats['generation_rate']:.1%}); kept what succeeded in {out / 'demo.hdf5'}: raise "
+                           "max_attempts or check the sources")
+    return stats
+
+
+def _ray_lost_errors() -> tuple:
+    try:
+        from ray.exceptions import RayError
+
+        return (RayError,)
+    except ImportError:
+        return ()
+
+
+def _fill_stats(stats: dict, good: list, lengths: list, env_steps: int, wall: float) -> None:
+    n = len(good)
+    stats.update(
+        successes=n,
+        generation_rate=n / max(stats["attempts"], 1),
+        episode_length_mean=float(np.mean(lengths)) if lengths else 0.0,
+        episode_length_std=float(np.std(lengths)) if lengths else 0.0,
+        episode_length_max=int(max(lengths)) if lengths else 0,
+        wall_s=round(wall, 2),
+        seconds_per_demo=round(wall / n, 3) if n else None,
+        env_steps=env_steps,
+        env_steps_per_s=round(env_steps / wall, 1) if wall > 0 else 0.0,
+    )

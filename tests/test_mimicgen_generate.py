@@ -1,0 +1,115 @@
+"""MimicGen end to end on robosuite:Lift (sources -> generate -> files), and the bad inputs it must survive."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from robozoo.collectors.mimicgen import SourceError, Subtask, TaskSpec, generate, load_sources, task_spec
+from robozoo.replay import read_demos, write_demos
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def lift_sources(tmp_path_factory):
+    from robozoo.collectors import make_expert
+    from robozoo.collectors.mimicgen import collect_sources
+    from robozoo.envs import make_env
+
+    env = make_env("robosuite:Lift", horizon=150)
+    env.set_seed(0)
+    sources = collect_sources(env, make_expert(env), 2, tail=5)
+    path = write_demos(tmp_path_factory.mktemp("src") / "sources.hdf5", sources, env.dataset_meta())
+    return path, sources, env
+
+
+def test_sources_end_soon_after_success_and_carry_the_commanded_pose(lift_sources):
+    path, sources, _ = lift_sources
+    for ep in sources:
+        success = ep["next", "success"].reshape(-1)
+        first = int(torch.nonzero(success)[0])
+        assert ep.batch_size[0] == first + 1 + 5 and bool(ep["next", "done"][-1])
+        # the commanded pose leads the achieved one: not a copy of eef_pose
+        assert not torch.allclose(ep["target_pose"], ep["eef_pose"])
+    with h5py.File(path) as f:
+        assert f["data/demo_0/datagen_info/target_pose"].shape == (sources[0].batch_size[0], 4, 4)
+
+
+def test_generation_survives_a_dead_worker_and_writes_valid_files(lift_sources, tmp_path):
+    """One worker process; the first chunk kills it. The chunk runs again, the files are valid."""
+    path, _, _ = lift_sources
+    stats = generate(path, 2, tmp_path, task_spec("Lift"), env_kwargs={"horizon": 150}, workers=1, chunk_size=2,
+                     die_on_chunks=(0,), max_attempts=8)
+    assert stats["worker_failures"] == 1 and stats["successes"] == 2 and stats["demos_written"] == 2
+    assert json.loads((tmp_path / "stats.json").read_text())["successes"] == 2
+    demos, meta = read_demos(tmp_path / "demo.hdf5")
+    assert len(demos) == 2 and all(bool(d["next", "success"].any()) for d in demos)
+    with h5py.File(tmp_path / "demo.hdf5") as f:
+        inds = f["data/demo_0/src_demo_inds"][()]
+        assert inds.shape == (2,) and set(inds.tolist()) <= {0, 1}  # one source per subtask (here: the same)
+        assert "target_pose" in f["data/demo_0/datagen_info"]
+    # a generated demo is itself a valid source
+    again, _ = load_sources(tmp_path / "demo.hdf5", task_spec("Lift"))
+    assert len(again) == 2 and again[0].ends[0] < again[0].T
+    assert not (tmp_path / "demo.hdf5.partial").exists()
+
+
+def test_demo_noise_replays_a_source_with_noise_from_a_new_state(lift_sources):
+    from robozoo.collectors.mimicgen import demo_noise_attempt
+
+    path, sources, env = lift_sources
+    srcs, _ = load_sources(path, task_spec("Lift"))
+    a = demo_noise_attempt(env, srcs[0], env.controller_frames(), np.random.default_rng(0), sigma=0.05)
+    T = a.episode.batch_size[0]
+    assert T == srcs[0].T
+    noise = a.episode["action"][:, :6].double().numpy() - srcs[0].actions[:, :6]
+    assert 0.01 < np.abs(noise).mean() < 0.1  # σ = 0.05 on the pose dims (less where clipped)
+    np.testing.assert_array_equal(a.episode["action"][:, 6].numpy(), srcs[0].actions[:, 6])  # gripper unchanged
+
+
+def test_mimicgen_recipe_smoke(tmp_path):
+    out = tmp_path / "mg"
+    proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "mimicgen.py"), "--smoke", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["attempts"] >= 1 and s["num_sources"] == 2 and 0.0 <= s["generation_rate"] <= 1.0
+    assert (out / "sources.hdf5").exists() and (out / "stats.json").exists()
+
+
+# ----------------------------------------------------------------------------- bad input (no simulator)
+def _episode(T=6, signal=None, target=True):
+    eye = torch.eye(4).expand(T, 1, 4, 4).clone()
+    sig = torch.zeros(T, 1, dtype=torch.bool) if signal is None else torch.tensor(signal, dtype=torch.bool).reshape(T, 1)
+    ep = {"observation": torch.zeros(T, 3), "action": torch.zeros(T, 7), "state": torch.zeros(T, 5, dtype=torch.float64),
+          "eef_pose": eye, "object_poses": eye.clone(), "subtask_signals": sig, "gripper": torch.zeros(T, 1, 2),
+          "next": {"observation": torch.zeros(T, 3), "reward": torch.zeros(T, 1), "done": torch.zeros(T, 1, dtype=torch.bool)}}
+    if target:
+        ep["target_pose"] = eye.clone()
+    return TensorDict(ep, [T])
+
+
+META = {"env_args": {"env_name": "Lift"}, "subtask_names": ["grasp"], "object_names": ["cube"], "arm_names": ["robot0_right"]}
+
+
+def test_a_source_without_datagen_info_names_prepare(tmp_path):
+    path = write_demos(tmp_path / "plain.hdf5", [_episode(target=False)], META)
+    with pytest.raises(SourceError, match=r"no datagen_info/target_pose.*prepare"):
+        load_sources(path, task_spec("Lift"))
+    with pytest.raises(SourceError, match="prepare"):  # generate checks before starting any worker
+        generate(path, 1, tmp_path / "out", task_spec("Lift"), workers=0)
+
+
+def test_a_signal_that_never_fires_and_a_missing_object_are_named(tmp_path):
+    path = write_demos(tmp_path / "s.hdf5", [_episode(signal=[0, 0, 1, 1, 1, 1]), _episode()], META)
+    with pytest.raises(SourceError, match=r"demo_1.*'grasp' of subtask 0 never turns on"):
+        load_sources(path, task_spec("Lift"))
+    with pytest.raises(ValueError, match=r"object 'mug'.*\['cube'\]"):
+        load_sources(path, TaskSpec("robosuite:Lift", (Subtask("mug", "grasp"), Subtask("cube"))))
