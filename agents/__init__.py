@@ -21,6 +21,7 @@ collectors, replay, common or trainers: a loss sees a TensorDict batch, nothing 
 from .loss import RobozooLoss
 from .networks import ActorNetwork, ObservationNormalizer, EnsembleCritic, EnsembleLayerNorm, EnsembleLinear, TanhGaussianNet, make_actor, tanh_normal_sample
 from .rlpd import RLPDLoss, random_subset, subset_min
+from .bc import BCActor, BCLoss, BCPolicy, BCRNNActor, GMMHead
 from .dqn import (ADQNLoss, AnnealedEGreedyModule, DiscreteBCLoss, GreedyQValueModule, large_margin_loss,
                   make_dqn_policy, make_qnet)
 from .ddpg import DDPGLoss, make_ddpg_actor, make_ddpg_exploration
@@ -31,6 +32,7 @@ from .planners import (ArmReward, ArmSearch, BatchedCMAES, CMAESPlanner, Dynamic
                        arm_observation_slices, cmaes_minimize, make_arm_planner)
 
 __all__ = [
+    "BCActor", "BCLoss", "BCPolicy", "BCRNNActor", "GMMHead",
     "RobozooLoss",
     "HeldActionPolicy",
     "make_arm_planner",

@@ -12,7 +12,7 @@
 
 from .hdf5 import DatasetError, read_demos, write_demos
 from .minari import minari_root, read_minari
-from .offline import TRANSITION_KEYS, episodes_to_transitions, load_demo_buffer, make_offline_buffer
+from .offline import TRANSITION_KEYS, episodes_to_transitions, load_demo_buffer, make_offline_buffer, make_sequence_buffer
 from .mixing import SymmetricSampler, make_online_buffer, seed_online_buffer, symmetric_split  # noqa: F401
 from .prioritized import (DQFD_AGENT_EPS, DQFD_DEMO_BONUS, DemoKeepingWriter, DemoPrioritizedReplayBuffer,
                           DemoPrioritizedSampler, SumMinTree, annealed_beta, make_prioritized_buffer, seed_demos)
@@ -28,6 +28,7 @@ __all__ = [
     "read_minari",
     "minari_root",
     "TRANSITION_KEYS",
+    "make_sequence_buffer",
     "episodes_to_transitions",
     "make_offline_buffer",
     "load_demo_buffer",

@@ -160,3 +160,42 @@ def load_demo_buffer(path: str | os.PathLike, *, demos: Sequence[str] | None = N
     """
     episodes, _ = read_demos(path, demos=demos, filter_key=filter_key, obs_keys=obs_keys)
     return make_offline_buffer(episodes, **buffer_kwargs)
+
+
+def make_sequence_buffer(source: str | os.PathLike | Sequence[TensorDictBase], seq_len: int, *, batch_size: int = 100,
+                         keys: Sequence[str | tuple[str, ...]] = ("observation", "action")) -> Any:
+    """Windows of ``seq_len`` consecutive steps of the demos, for recurrent policies (BC-RNN).
+
+    A fixed buffer of the demo transitions sampled by torchrl's ``SliceSampler`` (windows
+    never cross an episode boundary; episodes shorter than ``seq_len`` are too short to
+    sample from).
+
+    Args:
+        source: an HDF5 demo file or a list of episodes.
+        seq_len: ``L``, steps per window (robomimic's BC-RNN: 10).
+        batch_size: ``B``, windows per sample.
+        keys: transition keys to keep.
+
+    Returns:
+        ``sample()`` -> TensorDict ``[B, L]``.
+    """
+    from torchrl.data.replay_buffers.samplers import SliceSampler
+
+    if isinstance(source, (str, os.PathLike)):
+        source, _ = read_demos(Path(source))
+    lengths = [ep.batch_size[0] for ep in source]
+    if max(lengths, default=0) < seq_len:
+        raise ValueError(f"make_sequence_buffer: every episode is shorter than seq_len={seq_len} (longest "
+                         f"{max(lengths, default=0)}); lower seq_len")
+    data = episodes_to_transitions(source, keys=[_key(k) for k in keys])
+    n = data.batch_size[0]
+    storage = LazyTensorStorage(n)
+    storage.set(torch.arange(n), data)
+    sampler = SliceSampler(slice_len=seq_len, traj_key="episode", strict_length=True)
+    buffer = ReplayBuffer(storage=storage, sampler=sampler, writer=ImmutableDatasetWriter(),
+                          batch_size=batch_size * seq_len)
+
+    def sample() -> TensorDictBase:
+        return buffer.sample().reshape(batch_size, seq_len)
+
+    return sample
