@@ -113,3 +113,18 @@ def test_a_signal_that_never_fires_and_a_missing_object_are_named(tmp_path):
         load_sources(path, task_spec("Lift"))
     with pytest.raises(ValueError, match=r"object 'mug'.*\['cube'\]"):
         load_sources(path, TaskSpec("robosuite:Lift", (Subtask("mug", "grasp"), Subtask("cube"))))
+
+
+def test_prepare_adds_the_datagen_info_a_foreign_file_lacks(lift_sources, tmp_path):
+    """A file without target_pose (and without poses or signals): prepare replays its states and adds them."""
+    from robozoo.collectors.mimicgen import prepare
+
+    _, sources, env = lift_sources
+    bare = [ep.exclude("target_pose", "eef_pose", "object_poses", "subtask_signals") for ep in sources[:1]]
+    path = write_demos(tmp_path / "foreign.hdf5", bare, env.dataset_meta())
+    with pytest.raises(SourceError, match="prepare"):
+        load_sources(path, task_spec("Lift"))
+    prepare(path, env=env)
+    (src,), _ = load_sources(path, task_spec("Lift"))
+    np.testing.assert_allclose(src.target_pose, sources[0]["target_pose"].double().numpy(), atol=1e-5)
+    np.testing.assert_allclose(src.object_poses, sources[0]["object_poses"].double().numpy(), atol=1e-5)

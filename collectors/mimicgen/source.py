@@ -191,7 +191,11 @@ def prepare(path: str | Path, env=None) -> Path:
         name = args.get("env_name")
         if not name:
             raise SourceError(f"{path}: no env_args/env_name to rebuild the env from; pass env=make_env(...)")
-        env = make_env(name if ":" in name else f"robosuite:{name}", **(args.get("env_kwargs") or {}))
+        if args.get("type") == "robozoo":
+            env = make_env(name, **(args.get("env_kwargs") or {}))
+        else:  # robomimic's robosuite env_args: the task, and the robots where given (OSC_POSE is robozoo's default)
+            robots = (args.get("env_kwargs") or {}).get("robots")
+            env = make_env(f"robosuite:{name}", **({"robots": robots} if robots else {}))
     frames = env.controller_frames()
     out = []
     for ep in episodes:
