@@ -51,18 +51,24 @@ def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_prio
 
 @pytest.mark.parametrize("flags", [["--demos", "0"], ["--bc"], ["--no-keep-demos", "--no-priority"]])
 def test_adqn_ablations_run(tmp_path, flags):
+    """The flags' wiring, not learning: in this process (no interpreter start-up), a short budget."""
+    from robozoo.common import parse_config
+    from robozoo.recipes import adqn
+
     out = tmp_path / "run"
-    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "300", "--eval-episodes", "2",
-                "--pretrain-steps", "200", *flags)  # the flags' wiring, not learning: a short pre-training
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    s = _summary(out)
-    assert s["env_steps"] == 300
-    assert (s["demo_transitions"] == 0) == (flags == ["--demos", "0"])
+    cfg = parse_config(adqn.Config, ["--smoke", "--out", str(out), "--total-env-steps", "200", "--eval-episodes", "1",
+                                     "--eval-every", "200", "--pretrain-steps", "100", "--demos", "5", *flags])
+    s = adqn.main(cfg)
+    assert s["env_steps"] == 200 and _summary(out)["env_steps"] == 200
+    assert (s["demo_transitions"] == 0) == ("0" in flags)
 
 
 def test_adqn_bc_without_demos_is_a_clear_error(tmp_path):
-    proc = _run("adqn.py", "--smoke", "--out", str(tmp_path / "x"), "--bc", "--demos", "0")
-    assert proc.returncode != 0 and "needs demonstrations" in proc.stderr
+    from robozoo.common import parse_config
+    from robozoo.recipes import adqn
+
+    with pytest.raises(ValueError, match="needs demonstrations"):
+        adqn.main(parse_config(adqn.Config, ["--smoke", "--out", str(tmp_path / "x"), "--bc", "--demos", "0"]))
 
 
 def test_ddpg_smoke_with_demos_and_bc_moves_the_actor_onto_the_demos(tmp_path):

@@ -15,12 +15,14 @@ so any env that provides them can be augmented.
 
 from .datagen import collect_sources, demo_noise_attempt, generate
 from .generate import Attempt, MimicGenPolicy, end_episode, generate_attempt, rollout
-from .poses import ControllerFrame, action_from_target, interpolate_poses, pose_distance, target_from_action, transform_poses
+from .poses import (ControllerFrame, action_from_target, interpolate_poses, pose_distance, target_from_action,
+                    transform_poses)
 from .source import SourceDemo, SourceError, add_target_poses, load_sources, prepare, subtask_ends
 from .spec import SELECTION_STRATEGIES, TASKS, Subtask, TaskSpec, task_spec
 
 __all__ = [
-    "collect_sources", "generate", "demo_noise_attempt", "Attempt", "MimicGenPolicy", "end_episode", "generate_attempt", "rollout",
+    "collect_sources", "generate", "demo_noise_attempt", "Attempt", "MimicGenPolicy", "end_episode", "generate_attempt",
+    "rollout",
     "ControllerFrame", "action_from_target", "interpolate_poses", "pose_distance", "target_from_action",
     "transform_poses", "SourceDemo", "SourceError", "add_target_poses", "load_sources", "prepare", "subtask_ends",
     "SELECTION_STRATEGIES", "TASKS", "Subtask", "TaskSpec", "task_spec",

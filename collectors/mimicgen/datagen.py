@@ -262,7 +262,8 @@ def generate(
         running[pool.submit(_run_chunk, retry_job if retry else job, chunk, chunk_size)] = chunk
 
     try:
-        for _ in range(max(workers, 1) * 2):
+        in_flight = max(workers, 1) + 1  # every worker busy while one result travels back
+        for _ in range(in_flight):
             send()
         while running:
             done, _ = wait(list(running), return_when=FIRST_COMPLETED)
@@ -299,8 +300,7 @@ def generate(
                 _write(out / "demo.hdf5", good[:num_demos], meta_out, good_inds[:num_demos])
                 next_save = len(good) + save_every
             busy = len(running)
-            while not (target_reached() or stats["attempts"] + busy * chunk_size >= max_attempts) and busy < max(
-                    workers, 1) * 2:
+            while busy < in_flight and not (target_reached() or stats["attempts"] + busy * chunk_size >= max_attempts):
                 send()
                 busy += 1
     finally:
