@@ -4,9 +4,13 @@ Prints one JSON object keyed by env spec. For each: ``robozoo_steps_per_s`` (a
 ``step_and_maybe_reset`` loop, as TorchRL's Collector runs it), ``raw_steps_per_s``
 (dm_control ``suite`` ``env.step``, robosuite ``env.step``, or raw ``mujoco.mj_step`` with
 the same frame skip for the zoo arms) and ``overhead`` = raw rate / robozoo rate. Rates
-count single-env steps: a batched step of B arms counts B. dm_control specs also report
-TorchRL's own ``DMControlEnv`` stepped the same way. Each rate is the best of
-``--repeats`` interleaved trials, so background load hits both sides alike.
+count single-env steps: a batched step of B envs counts B, against the raw simulator
+stepping one env. ``@K16``/``@B1`` name the batch (``num_envs``), ``@unbatched`` the env
+made without ``num_envs``. dm_control specs also report TorchRL's own ``DMControlEnv``
+stepped the same way, and the batched one a ``SerialEnv`` of 16 unbatched robozoo envs
+(what ``num_envs=16`` gave before the env was natively batched). Each rate is the best of
+``--repeats`` interleaved trials, so background load hits every side alike. ``_targets``
+holds the issue's overhead targets and whether this run met them.
 
     python benchmarks/env_step.py [--seconds 1.0] [--repeats 5] [--only zoo:reach-2dof]
 """
@@ -54,12 +58,28 @@ def robozoo_stepper(env):
 
 
 def raw_zoo_stepper(env):
-    """One arm, raw ``mj_step`` with the env's frame skip (``nstep``: no Python loop per substep)."""
+    """One arm, raw ``mj_step`` with the env's frame skip (``nstep``: no Python loop per substep).
+
+    On the workload robozoo_stepper gives the env, so both time the same physics: a fixed
+    random action, i.e. the servo target ``clip(q + a * max_delta)`` (one numpy call a
+    step), from a uniform start drawn again every ``max_steps`` steps; the arm runs into a
+    joint limit and pushes against it, so the limit constraint is solved most steps. (The
+    earlier baseline, one arm resting at a single target for the whole trial, decays into
+    subnormal floats ~1e-322 that slow MuJoCo's arithmetic by 30-40 %, which flattered the
+    ratio.)
+    """
     m, d = env.model, mujoco.MjData(env.model)
-    d.qpos[:] = (env.arm.low + env.arm.high) / 2
-    fs = env.frame_skip
+    rng, fs, T = np.random.default_rng(0), env.frame_skip, env.max_steps
+    low, high = env.arm.low, env.arm.high
+    delta = rng.uniform(-1.0, 1.0, env.arm.dof) * env.max_delta
+    count = [0]
 
     def step():
+        if count[0] % T == 0:
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = rng.uniform(low, high)
+        count[0] += 1
+        np.clip(d.qpos + delta, low, high, out=d.ctrl)
         mujoco.mj_step(m, d, nstep=fs)
 
     return step
@@ -108,16 +128,35 @@ def torchrl_dmc_stepper(name: str):
     return robozoo_stepper(DMControlEnv(*name.split("-", 1)))
 
 
+def serial_dmc_stepper(name: str, num_envs: int):
+    """A ``SerialEnv`` of unbatched robozoo dm_control envs (what ``num_envs`` gave before native batching)."""
+    from torchrl.envs import SerialEnv
+
+    return robozoo_stepper(SerialEnv(num_envs, lambda: make_env(f"dmc:{name}")))
+
+
 def cases():
-    """spec -> (robozoo env factory, raw stepper factory, single-env steps per robozoo call)."""
+    """spec -> (robozoo env factory, raw stepper factory, single-env steps per robozoo call,
+    {name: (stepper factory, single-env steps per call)} of other wrappers timed alongside)."""
+    torchrl_dmc = lambda name: {"torchrl_DMControlEnv": (lambda: torchrl_dmc_stepper(name), 1)}  # noqa: E731
     return {
-        "zoo:reach-2dof": (lambda: make_env("zoo:reach-2dof", num_envs=64), raw_zoo_stepper, 64),
-        "zoo:reach-2dof@B1": (lambda: make_env("zoo:reach-2dof", num_envs=1), raw_zoo_stepper, 1),
-        "zoo:reach-4dof": (lambda: make_env("zoo:reach-4dof", num_envs=64), raw_zoo_stepper, 64),
-        "dmc:cheetah-run": (lambda: make_env("dmc:cheetah-run"), lambda env: raw_dmc_stepper("cheetah-run"), 1),
-        "dmc:reacher-easy": (lambda: make_env("dmc:reacher-easy"), lambda env: raw_dmc_stepper("reacher-easy"), 1),
-        "robosuite:Lift": (lambda: make_env("robosuite:Lift"), lambda env: raw_robosuite_stepper("Lift"), 1),
+        "zoo:reach-2dof": (lambda: make_env("zoo:reach-2dof", num_envs=64), raw_zoo_stepper, 64, {}),
+        "zoo:reach-2dof@B1": (lambda: make_env("zoo:reach-2dof", num_envs=1), raw_zoo_stepper, 1, {}),
+        "zoo:reach-2dof@unbatched": (lambda: make_env("zoo:reach-2dof"), raw_zoo_stepper, 1, {}),
+        "zoo:reach-4dof": (lambda: make_env("zoo:reach-4dof", num_envs=64), raw_zoo_stepper, 64, {}),
+        "dmc:cheetah-run": (lambda: make_env("dmc:cheetah-run"), lambda env: raw_dmc_stepper("cheetah-run"), 1,
+                            torchrl_dmc("cheetah-run")),
+        "dmc:reacher-easy": (lambda: make_env("dmc:reacher-easy"), lambda env: raw_dmc_stepper("reacher-easy"), 1,
+                             torchrl_dmc("reacher-easy")),
+        "dmc:reacher-easy@K16": (lambda: make_env("dmc:reacher-easy", num_envs=16),
+                                 lambda env: raw_dmc_stepper("reacher-easy"), 16,
+                                 {"serial_DMCEnv": (lambda: serial_dmc_stepper("reacher-easy", 16), 16)}),
+        "robosuite:Lift": (lambda: make_env("robosuite:Lift"), lambda env: raw_robosuite_stepper("Lift"), 1, {}),
     }
+
+
+#: The issue's overhead targets (raw rate / robozoo rate, per single-env step).
+TARGETS = {"dmc:reacher-easy@K16": 1.5, "zoo:reach-2dof@unbatched": 3.0, "zoo:reach-2dof@B1": 3.0}
 
 
 def main(argv=None) -> dict:
@@ -128,18 +167,18 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     results = {}
-    for spec, (make, make_raw, per_call) in cases().items():
+    for spec, (make, make_raw, per_call, others) in cases().items():
         if args.only and spec not in args.only:
             continue
         env = make()
         ours, raw = robozoo_stepper(env), make_raw(env)
-        theirs = torchrl_dmc_stepper(spec[4:]) if spec.startswith("dmc:") else None
-        r_ours, r_raw, r_theirs = [], [], []
+        theirs = {name: (factory(), n) for name, (factory, n) in others.items()}
+        r_ours, r_raw, r_theirs = [], [], {name: [] for name in theirs}
         for _ in range(args.repeats):
             r_ours.append(_rate(ours, per_call, args.seconds))
             r_raw.append(_rate(raw, 1, args.seconds))
-            if theirs is not None:
-                r_theirs.append(_rate(theirs, 1, args.seconds))
+            for name, (step, n) in theirs.items():
+                r_theirs[name].append(_rate(step, n, args.seconds))
         best_ours, best_raw = max(r_ours), max(r_raw)
         results[spec] = {
             "robozoo_steps_per_s": round(best_ours, 1),
@@ -149,10 +188,15 @@ def main(argv=None) -> dict:
             "raw_us_per_env_step": round(1e6 / best_raw, 2),
             "batch": per_call,
         }
-        if r_theirs:
-            results[spec]["torchrl_DMControlEnv_steps_per_s"] = round(max(r_theirs), 1)
-            results[spec]["torchrl_DMControlEnv_overhead"] = round(best_raw / max(r_theirs), 3)
+        for name, rates in r_theirs.items():
+            results[spec][f"{name}_steps_per_s"] = round(max(rates), 1)
+            results[spec][f"{name}_overhead"] = round(best_raw / max(rates), 3)
         env.close()
+    results["_targets"] = {
+        spec: {"overhead": results[spec]["overhead"], "target": target, "met": results[spec]["overhead"] <= target}
+        for spec, target in TARGETS.items()
+        if spec in results
+    }
     results["_meta"] = {"torch_threads": 1, "repeats": args.repeats, "seconds": args.seconds, "cpus": os.cpu_count()}
     print(json.dumps(results, indent=1))
     return results

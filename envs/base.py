@@ -34,6 +34,8 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import torch
+from tensordict import TensorDict, TensorDictBase, is_tensor_collection
+from tensordict.utils import is_non_tensor
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
@@ -116,6 +118,83 @@ class RobozooEnv(EnvBase):
         self.reward_spec = Unbounded(shape=(*B, 1), dtype=torch.float32)
         flag = lambda: Categorical(2, shape=(*B, 1), dtype=torch.bool)  # noqa: E731
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=B)
+
+    #: Set by subclasses whose ``_step`` returns every key in its spec's shape (so EnvBase's
+    #: per-step processing has nothing to do): :meth:`step_and_maybe_reset` then takes the lean
+    #: path below. Off by default, so other envs go through EnvBase unchanged.
+    _lean_step: bool = False
+
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """``EnvBase.step_and_maybe_reset`` (what TorchRL's Collector calls), leaner for the usual case.
+
+        Written here because EnvBase's generic version walks and validates every key three
+        times a step (``step``, ``step_mdp``, the done check): ~200 µs for robozoo's ~10 keys
+        on a 2-core machine, more than a batch-of-one zoo arm's physics. Where this env opts
+        in (``_lean_step``) and the input is a plain, unlocked ``TensorDict`` on the env's
+        device with its batch size and no ``"_step"``/``"next"`` entries (and no compile,
+        post-step-mdp hooks, native auto-reset or type checks), it does the same with the key
+        lists TorchRL's own ``step_mdp`` precomputes: ``_step``, set ``"next"``, the next root
+        (the root minus ``next``/reward/done/``_reset``, plus next's observation and done
+        entries, in ``step_mdp``'s order), then ``maybe_reset``. Anything else goes through
+        EnvBase. ``tests/test_batched_envs.py`` checks both give the same tensordicts.
+        """
+        if not (self._lean_step and self._lean_ok(tensordict)):
+            return super().step_and_maybe_reset(tensordict)
+        next_td = self._step_proc_data(self._step(tensordict))
+        tensordict._set_str("next", next_td, validated=True, inplace=False, non_blocking=False)
+        excluded, from_next = self._lean_keys
+        out, tensor = {}, torch.Tensor
+        for key, value in tensordict._tensordict.items():  # step_mdp's _exclude: keep, shallow-copy sub-tds
+            if key not in excluded:
+                out[key] = value if type(value) is tensor or not is_tensor_collection(value) else value.copy()
+        entries = next_td._tensordict
+        for key in from_next:  # step_mdp's _grab_and_place
+            value = entries.get(key)
+            if value is not None:
+                if type(value) is not tensor:
+                    if is_non_tensor(value):
+                        value = value.clone()
+                    if is_tensor_collection(value):
+                        value = value.copy()
+                out[key] = value
+        tensordict_ = TensorDict._new_unsafe(out, batch_size=tensordict.batch_size, device=tensordict.device)
+        return tensordict, self.maybe_reset(tensordict_)
+
+    def _lean_ok(self, tensordict: TensorDictBase) -> bool:
+        """Whether :meth:`step_and_maybe_reset` may take its lean path for this input."""
+        if type(tensordict) is not TensorDict or tensordict.is_locked or tensordict._has_names():
+            return False
+        if tensordict.device != self.device or tensordict.batch_size != self.batch_size or self.run_type_checks:
+            return False
+        if "_step" in tensordict._tensordict or "next" in tensordict._tensordict:
+            return False
+        d = self.__dict__
+        if d.get("_compiled_step_and_maybe_reset") is not None or d.get("_torchrl_native_autoreset", False):
+            return False
+        return self._post_step_mdp_hooks is None and self._lean_keys is not None
+
+    @property
+    def _lean_keys(self) -> tuple[frozenset, tuple[str, ...]] | None:
+        """(root keys step_mdp drops, next keys it brings up), from TorchRL's own step_mdp; ``None`` if nested."""
+        cache = self.__dict__.get("_cache")  # EnvBase's spec-derived cache, cleared when specs change
+        if cache is not None and "_lean_keys" in cache:
+            return cache["_lean_keys"]
+        mdp = self._step_mdp
+        flat = all(v is None for v in (*mdp.exclude_from_root.values(), *mdp.keys_from_next.values()))
+        keys = (frozenset(mdp.exclude_from_root), tuple(mdp.keys_from_next)) if flat else None
+        if self.is_spec_locked and self.__dict__.get("cache_specs", True):
+            self.__dict__.setdefault("_cache", {})["_lean_keys"] = keys
+        return keys
+
+    def any_done(self, tensordict: TensorDictBase) -> bool:
+        """``EnvBase.any_done``, reading a CPU ``done`` through numpy (a torch ``any`` costs ~15 µs)."""
+        done = tensordict._get_str("done", default=None) if self._lean_step and self._simple_done else None
+        if done is None or done.device.type != "cpu" or done.requires_grad:
+            return super().any_done(tensordict)
+        any_done = bool(done.numpy().any())
+        if any_done:
+            tensordict._set_str("_reset", done.clone(), validated=True, inplace=False, non_blocking=False)
+        return any_done
 
     def env_args(self) -> dict[str, Any]:
         """What a demo file stores to rebuild this env: ``make_env(**env_args())`` does.

@@ -72,8 +72,8 @@ def make_env(spec: str, **options: Any):
             ``"robosuite:<Env>"``.
         **options: family options (see each factory's docstring). Unknown options raise
             :class:`EnvOptionError` listing the valid ones. ``num_envs=K`` works for every
-            family: natively batched families (the zoo arms) step K copies in one call;
-            the others are stacked in a :class:`torchrl.envs.SerialEnv` of K envs.
+            family: natively batched families (the zoo arms, dm_control) step K copies in
+            one call; the others are stacked in a :class:`torchrl.envs.SerialEnv` of K envs.
 
     Returns:
         a :class:`robozoo.envs.base.RobozooEnv` (a ``torchrl.envs.EnvBase``), or a

@@ -32,7 +32,13 @@ reach-4dof    reach-3dof + wrist (x, -90..90)          h = 0.07, L = 0.125, 0.12
 
 One step of the batched env advances all ``num_envs`` arms with a single call to
 ``mujoco.rollout`` (C loop over arms and substeps), so TorchRL's per-call overhead is
-paid once per batch.
+paid once per batch. A batch of one (``num_envs=1`` or unbatched) makes the same MuJoCo
+calls as rollout does for it with one ``mj_step(nstep=frame_skip)`` (no per-substep state
+copies) and computes its outputs in Python floats with numpy's order of operations; both
+give the batched path's bits (``tests/test_zoo.py``). Outputs are made from fresh numpy
+arrays (a rollout keeps every step's) with one ``torch.from_numpy`` per key, and the
+per-step TorchRL work is RobozooEnv's lean ``step_and_maybe_reset``
+(``benchmarks/env_step.py`` measures the overhead).
 """
 
 from __future__ import annotations
@@ -112,6 +118,58 @@ class ArmKinematics:
         T[..., 0, 3], T[..., 1, 3], T[..., 2, 3] = -sp * r, cp * r, z
         T[..., 3, 3] = 1.0
         return T
+
+    def _fk_rows(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`fk` of float64 ``q [B, N]`` in fewer numpy calls (the env's per-step poses).
+
+        The same floating-point operations in the same order, so the same bits: the last
+        link's cosine and sine are read from the cumulative angles' (elementwise, so equal),
+        and a missing yaw is the exact ``cos 0 = 1``, ``sin 0 = 0``.
+        """
+        if self.yaw:
+            psi, pitches = q[:, 0], q[:, 1:]
+            cp, sp = np.cos(psi), np.sin(psi)
+        else:
+            pitches, cp, sp = q, 1.0, 0.0
+        phi = np.cumsum(pitches, axis=-1)
+        c, s = np.cos(phi), np.sin(phi)
+        L = np.asarray(self.links)
+        r = (L * c).sum(-1)
+        z = self.base_height + (L * s).sum(-1)
+        ct, st = c[:, -1], s[:, -1]
+        T = np.zeros((q.shape[0], 4, 4))
+        T[:, 0, 0], T[:, 0, 1], T[:, 0, 2] = cp, -sp * ct, sp * st
+        T[:, 1, 0], T[:, 1, 1], T[:, 1, 2] = sp, cp * ct, -cp * st
+        T[:, 2, 1], T[:, 2, 2] = st, ct
+        T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = -sp * r, cp * r, z
+        T[:, 3, 3] = 1.0
+        return T
+
+    def _fk_one(self, q: list[float]) -> list[float]:
+        """:meth:`fk` of one configuration as 16 Python floats (row-major), for a batch of one.
+
+        Python floats are IEEE doubles, so with numpy's order of operations (cumulative
+        sum, then each reduction ``((0 + a0) + a1) + ...``, elementwise products) and numpy's
+        own cosine and sine, the bits are :meth:`fk`'s, without ~20 numpy calls on 1-row
+        arrays (``tests/test_zoo.py`` checks it).
+        """
+        pitches = q[1:] if self.yaw else q
+        phi, acc = [], None
+        for p in pitches:
+            acc = p if acc is None else acc + p
+            phi.append(acc)
+        angles = [q[0], *phi] if self.yaw else phi
+        cos, sin = np.cos(angles).tolist(), np.sin(angles).tolist()
+        if self.yaw:
+            (cp, *cos), (sp, *sin) = cos, sin
+        else:
+            cp, sp = 1.0, 0.0  # numpy's cos(0) and sin(0) of the missing yaw, exactly
+        r, zs = 0.0, 0.0
+        for L, c, s_ in zip(self.links, cos, sin):
+            r, zs = r + L * c, zs + L * s_
+        ct, st = cos[-1], sin[-1]
+        return [cp, -sp * ct, sp * st, -sp * r, sp, cp * ct, -cp * st, cp * r,
+                0.0, st, ct, self.base_height + zs, 0.0, 0.0, 0.0, 1.0]
 
     def ik(self, target: np.ndarray, q_init: np.ndarray, n_sweep: int = 90) -> np.ndarray:
         """Joint angles that put the end effector on ``target``, within the joint ranges.
@@ -220,6 +278,18 @@ class GantryKinematics:
         T[..., 0, 3], T[..., 1, 3], T[..., 2, 3] = q[..., 0], q[..., 1], self.height
         return T
 
+    def _fk_one(self, q: list[float]) -> list[float]:
+        """:meth:`fk` of one position as 16 Python floats (row-major)."""
+        return [1.0, 0.0, 0.0, q[0], 0.0, 1.0, 0.0, q[1], 0.0, 0.0, 1.0, self.height, 0.0, 0.0, 0.0, 1.0]
+
+    def _fk_rows(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`fk` of float64 ``q [B, 2]`` (the env's per-step poses)."""
+        T = np.zeros((q.shape[0], 4, 4))
+        T.reshape(-1, 16)[:, ::5] = 1.0
+        T[:, :2, 3] = q
+        T[:, 2, 3] = self.height
+        return T
+
     def ik(self, target: np.ndarray, q_init: np.ndarray, n_sweep: int = 0) -> np.ndarray:
         """The carriage position that puts the object on ``target`` (``[..., 3]``), within the travel."""
         return np.clip(np.asarray(target, dtype=np.float64)[..., :2], self.low, self.high)
@@ -324,6 +394,16 @@ def arm_mjcf(arm: ArmKinematics | GantryKinematics, *, kp: float = 50.0, timeste
 """
 
 
+def _max(x: float, y: float) -> float:
+    """``np.maximum`` of two floats: ``y`` on ties (so ``max(-0.0, 0.0)`` is ``0.0``), NaN from ``x``."""
+    return x if x > y or x != x else y
+
+
+def _min(x: float, y: float) -> float:
+    """``np.minimum`` of two floats: ``y`` on ties, NaN from ``x``."""
+    return x if x < y or x != x else y
+
+
 def _close_renderer(renderer: mujoco.Renderer) -> None:
     """Free a renderer's GL context at exit, tolerating an EGL display already terminated.
 
@@ -360,6 +440,8 @@ class ZooReachEnv(RobozooEnv):
     # frame_skip is done inside _step (one rollout call); tells TorchRL not to wrap the env
     # in a FrameSkipTransform, which it does for any env with a ``frame_skip`` attribute.
     _has_frame_skip = True
+    # _step returns every key in its spec's shape: RobozooEnv's lean step_and_maybe_reset applies
+    _lean_step = True
 
     def __init__(
         self,
@@ -407,12 +489,22 @@ class ZooReachEnv(RobozooEnv):
         self._ctrl = np.zeros((self._nb, frame_skip, n))
         self._roller = mj_rollout.Rollout(nthread=0)
         self._models, self._datas = [self.model] * self._nb, [self.data]
+        # One arm: mj_step(nstep) on data set up as rollout sets it up (state, zero warm start,
+        # ctrl; applied forces zero, mocap at the model's) gives rollout's bits without its
+        # per-substep state copies (~20 % of the physics at this size).
+        self._data1 = mujoco.MjData(self.model) if self._nb == 1 else None
+        self._full_spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
         self._ctrl_spec = int(mujoco.mjtState.mjSTATE_CTRL)
         self._target = np.zeros((self._nb, 3))
         self._t = np.zeros(self._nb, dtype=np.int64)
         self._rng = np.random.default_rng()
         self._low, self._high = self.arm.low, self.arm.high
+        self._low_list, self._high_list = self._low.tolist(), self._high.tolist()
         self._renderer = None
+        self._nb_dims = num_envs is not None
+        lead = (1,) if self._nb_dims else ()  # the shapes of _observe_one's entries
+        self._one_pose_shape = (*lead, 1, 4, 4)
+        self._flag_rows = {"terminated": 2, "truncated": 3, "done": 4}
         self._build_specs(obs_dim=n + 6, action_low=-1.0, action_high=1.0, action_dim=n, state_dim=self._nstate + 3)
 
     @property
@@ -439,55 +531,168 @@ class ZooReachEnv(RobozooEnv):
 
     def _sample_targets(self, k: int) -> np.ndarray:
         """``k`` targets ``[k, 3]``: forward kinematics of uniform joint draws, so every target is reachable."""
-        return self.arm.fk(self._rng.uniform(self._low, self._high, size=(k, self.arm.dof)))[:, :3, 3]
+        return self.arm._fk_rows(self._rng.uniform(self._low, self._high, size=(k, self.arm.dof)))[:, :3, 3]
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = tensordict.get("action").reshape(self._nb, -1).numpy().astype(np.float64)
-        step = np.clip(a, -1.0, 1.0) * self.max_delta
+        if self._data1 is not None and self.noise == 0:
+            return self._step_one(tensordict)
+        n = self.arm.dof
+        a = tensordict.get("action").numpy().reshape(self._nb, n).astype(np.float64)
+        # = np.clip(a, -1, 1) * max_delta, and below np.clip(q + step, low, high): clip is
+        # min(max(x, low), high), written with out= to skip np.clip's Python wrapper
+        step = np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)
+        step *= self.max_delta
         if self.noise > 0:  # uniform actuation noise, a fraction of the commanded step
             step = step * (1.0 + self._rng.uniform(-self.noise, self.noise, size=step.shape))
-        self._ctrl[:] = np.clip(self.q + step, self._low, self._high)[:, None, :]
-        # One C call steps every arm frame_skip times (no Python loop over arms or substeps).
-        self._roller.rollout(
-            self._models, self._datas, self._state, self._ctrl, skip_checks=True, nstep=self.frame_skip,
-            control_spec=self._ctrl_spec, state=self._out, initial_warmstart=None, sensordata=None, chunk_size=None,
-        )
-        self._state = self._out[:, -1].copy()
-        self._t += 1
+        ctrl = np.add(self.q, step, out=step)
+        ctrl = np.minimum(np.maximum(ctrl, self._low, out=ctrl), self._high, out=ctrl)
+        if self._data1 is not None:
+            d, state = self._data1, self._state[0]
+            mujoco.mj_setState(self.model, d, state, self._full_spec)
+            d.qacc_warmstart[:] = 0.0
+            d.ctrl[:] = ctrl[0]
+            mujoco.mj_step(self.model, d, self.frame_skip)
+            mujoco.mj_getState(self.model, d, state, self._full_spec)
+        else:
+            # One C call steps every arm frame_skip times (no Python loop over arms or substeps).
+            self._ctrl[:] = ctrl[:, None, :]
+            self._roller.rollout(
+                self._models, self._datas, self._state, self._ctrl, skip_checks=True, nstep=self.frame_skip,
+                control_spec=self._ctrl_spec, state=self._out, initial_warmstart=None, sensordata=None, chunk_size=None,
+            )
+            # in place: EnvBase is an nn.Module, whose __setattr__ costs more than the copy
+            self._state[:] = self._out[:, -1]
+        self._t[:] += 1
         return self._observe(None)
 
+    def _step_one(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """:meth:`_step` for one arm without noise, in Python floats: numpy's maximum/minimum
+        (so np.clip) return the second operand on ties and propagate a NaN first operand,
+        which ``_max``/``_min`` repeat; the rest is the same IEEE arithmetic."""
+        d, state, delta = self._data1, self._state[0], self.max_delta
+        q = state[1 : 1 + self.arm.dof].tolist()
+        action = tensordict.get("action").tolist()  # float32 -> float: exact, as astype(float64)
+        ctrl = [
+            _min(_max(qi + _min(_max(ai, -1.0), 1.0) * delta, lo), hi)
+            for ai, qi, lo, hi in zip(action[0] if self._nb_dims else action, q, self._low_list, self._high_list)
+        ]
+        mujoco.mj_setState(self.model, d, state, self._full_spec)
+        d.qacc_warmstart[:] = 0.0
+        d.ctrl[:] = ctrl
+        mujoco.mj_step(self.model, d, self.frame_skip)
+        mujoco.mj_getState(self.model, d, state, self._full_spec)
+        self._t[:] += 1
+        return self._observe_one(None)
+
+    def _step_proc_data(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # EnvBase reshapes the reward and fills missing done keys here; _observe already
+        # returns every key in its spec's shape, so skip it unless type checks are on.
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict)
+        return next_tensordict
+
     def _observe(self, flags: dict[str, np.ndarray] | None) -> TensorDictBase:
-        """The output TensorDict; ``flags`` gives done flags (reset), ``None`` computes them (step)."""
-        B, nb = torch.Size(self.batch_size), self._nb
+        """The output TensorDict; ``flags`` gives done flags (reset), ``None`` computes them (step).
+
+        Every array is made for this call (a rollout keeps every step's), in its key's final
+        shape, so each tensor is one ``torch.from_numpy`` (no copy, no reshape).
+        """
+        if self._nb == 1:
+            return self._observe_one(flags)
+        nb, n, target = self._nb, self.arm.dof, self._target
         q = self.q
-        T = self.arm.fk(q)
+        T = self.arm._fk_rows(q)
         eef = T[:, :3, 3]
-        dist = np.linalg.norm(eef - self._target, axis=-1)
+        diff = eef - target
+        dist = np.sqrt(np.add.reduce(diff * diff, axis=-1))  # = np.linalg.norm(diff, axis=-1)
         success = dist < self.tolerance
-        target_pose = np.broadcast_to(np.eye(4), (nb, 4, 4)).copy()
-        target_pose[:, :3, 3] = self._target
+        obs = np.empty((nb, n + 6), dtype=np.float32)
+        obs[:, :n], obs[:, n : n + 3], obs[:, n + 3 :] = q, eef, target
+        target_pose = np.zeros((nb, 1, 4, 4), dtype=np.float32)
+        target_pose.reshape(nb, 16)[:, ::5] = 1.0
+        target_pose[:, 0, :3, 3] = target
+        # MuJoCo's FULLPHYSICS state (time, qpos, qvel, ...) followed by the target.
+        state = np.empty((nb, self._nstate + 3))
+        state[:, : self._nstate], state[:, self._nstate :] = self._state, target
+        bools = np.empty((5, nb, 1), dtype=bool)  # subtask_signals, success, terminated, truncated, done
+        bools[0, :, 0] = bools[1, :, 0] = success
         out = {
-            "observation": np.concatenate([q, eef, self._target], -1).astype(np.float32),
-            "eef_pose": T.astype(np.float32)[:, None],
-            "object_poses": target_pose.astype(np.float32)[:, None],
-            "subtask_signals": success[:, None],
-            "success": success[:, None].copy(),
-            # MuJoCo's FULLPHYSICS state (time, qpos, qvel, ...) followed by the target.
-            "state": np.concatenate([self._state, self._target], -1),
+            "observation": obs,
+            "eef_pose": T.astype(np.float32).reshape(nb, 1, 4, 4),
+            "object_poses": target_pose,
+            "subtask_signals": bools[0],
+            "success": bools[1],
+            "state": state,
         }
         if flags is None:
-            terminated = success if self.terminate_on_success else np.zeros(nb, bool)
-            truncated = (self._t >= self.max_steps) & ~terminated
+            terminated = bools[2, :, 0]
+            terminated[:] = success if self.terminate_on_success else False
+            truncated = bools[3, :, 0]
+            np.greater_equal(self._t, self.max_steps, out=truncated)
+            truncated &= ~terminated
+            np.logical_or(terminated, truncated, out=bools[4, :, 0])
             reward = success.astype(np.float32) if self.sparse else -dist.astype(np.float32)
-            flags = {"reward": reward, "terminated": terminated, "truncated": truncated, "done": terminated | truncated}
-        for k, v in flags.items():
-            out[k] = v.reshape(nb, 1).copy()
-        # Arrays are fresh each call, so from_numpy shares no buffer between steps. The
-        # unsafe constructor skips per-key validation (shapes are ours), and the env's own
+            out.update(reward=reward.reshape(nb, 1), terminated=bools[2], truncated=bools[3], done=bools[4])
+        else:
+            for k, v in flags.items():
+                out[k] = v.reshape(nb, 1).copy()
+        # The unsafe constructor skips per-key validation (shapes are ours), and the env's own
         # device avoids a copy when TorchRL sets this under "next".
+        if self._nb_dims:
+            return TensorDict._new_unsafe(
+                {k: torch.from_numpy(v) for k, v in out.items()}, batch_size=self.batch_size, device=self.device
+            )
         return TensorDict._new_unsafe(
-            {k: torch.from_numpy(v).reshape(*B, *v.shape[1:]) for k, v in out.items()}, batch_size=B, device=self.device
+            {k: torch.from_numpy(v[0]) for k, v in out.items()}, batch_size=self.batch_size, device=self.device
         )
+
+    def _observe_one(self, flags: dict[str, np.ndarray] | None) -> TensorDictBase:
+        """:meth:`_observe` for one arm, in Python floats (the same IEEE operations and order).
+
+        Two fresh arrays hold every float32 and every bool entry; each key's tensor is a
+        contiguous view of one of them.
+        """
+        n = self.arm.dof
+        q = self._state[0, 1 : 1 + n].tolist()
+        target = self._target[0].tolist()
+        T = self.arm._fk_one(q)
+        eef = [T[3], T[7], T[11]]
+        dx, dy, dz = eef[0] - target[0], eef[1] - target[1], eef[2] - target[2]
+        dist = math.sqrt(0.0 + dx * dx + dy * dy + dz * dz)  # = np.linalg.norm's add.reduce and sqrt
+        success = dist < self.tolerance
+        tx, ty, tz = target
+        if flags is None:
+            terminated = success and self.terminate_on_success
+            truncated = bool(self._t[0] >= self.max_steps) and not terminated
+            reward = float(success) if self.sparse else -dist
+        else:  # a reset's flags, all False
+            terminated = truncated = False
+            reward = 0.0
+        # [observation (n + 6) | eef pose (16) | target pose (16) | reward], float32
+        f = np.array(q + eef + target + T + [1.0, 0.0, 0.0, tx, 0.0, 1.0, 0.0, ty, 0.0, 0.0, 1.0, tz, 0.0, 0.0, 0.0, 1.0, reward],
+                     dtype=np.float32)
+        b = np.array([success, success, terminated, truncated, terminated or truncated])
+        shape_pose = self._one_pose_shape
+        m = n + 6
+        # batched (num_envs=1) entries get the leading 1; unbatched ones are already shaped
+        t = torch.from_numpy if not self._nb_dims else (lambda a: torch.from_numpy(a.reshape(1, *a.shape)))
+        out = {
+            "observation": t(f[:m]),
+            "eef_pose": torch.from_numpy(f[m : m + 16].reshape(shape_pose)),
+            "object_poses": torch.from_numpy(f[m + 16 : m + 32].reshape(shape_pose)),
+            "subtask_signals": t(b[0:1]),
+            "success": t(b[1:2]),
+            # MuJoCo's FULLPHYSICS state (time, qpos, qvel, ...) followed by the target.
+            "state": t(np.concatenate((self._state[0], self._target[0]))),
+        }
+        if flags is None:
+            out["reward"] = t(f[m + 32 :])
+            out["terminated"], out["truncated"], out["done"] = t(b[2:3]), t(b[3:4]), t(b[4:5])
+        else:
+            for k in flags:  # the reset's order: done, terminated, truncated (all False)
+                i = self._flag_rows[k]
+                out[k] = t(b[i : i + 1])
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     # -- helpers ---------------------------------------------------------------------
     def reset_to(self, state: torch.Tensor | np.ndarray) -> TensorDictBase:

@@ -181,3 +181,44 @@ def test_place_2d_matches_the_thesis_placing_study():
     assert np.allclose(ARMS["place-2d"].ik(np.array([0.3, 0.7, 0.02]), np.zeros(2)), [0.3, 0.7])
     env.set_seed(1)
     assert evaluate(env, make_expert(env), 40)["success_rate"] == 1.0
+
+
+def test_fast_kinematics_are_bit_equal_to_fk():
+    """The env's per-step FK (_fk_rows for a batch, _fk_one for one arm) gives fk's bits, signed zeros included."""
+    from robozoo.envs.zoo_arm import _max, _min
+
+    rng = np.random.default_rng(3)
+    for name, arm in ARMS.items():
+        q = rng.uniform(arm.low - 1.0, arm.high + 1.0, size=(4000, arm.dof))
+        q[:10], q[10:20] = 0.0, -0.0
+        bits = lambda x: np.asarray(x, dtype=np.float64).view(np.int64)  # noqa: E731
+        ref = arm.fk(q)
+        assert np.array_equal(bits(arm._fk_rows(q)), bits(ref)), name
+        assert np.array_equal(bits([arm._fk_one(row) for row in q.tolist()]), bits(ref.reshape(-1, 16))), name
+    values = [-1.5, -1.0, -0.0, 0.0, 0.3, 1.0, 2.0, float("nan"), float("inf")]
+    for x in values:
+        for y in values[:-2]:
+            for ours, theirs in ((_max, np.maximum), (_min, np.minimum)):
+                assert bits([ours(x, y)]) == bits([theirs(np.float64(x), np.float64(y))]), (ours.__name__, x, y)
+
+
+@pytest.mark.parametrize("name, options", [("reach-2dof", {}), ("reach-4dof", {"sparse": True}), ("place-2d", {})])
+def test_batch_of_one_matches_batched_rollout(name, options):
+    """One arm steps with mj_step and Python floats; a batch with one rollout call: the same bits."""
+    one, unbatched, many = (make_env(f"zoo:{name}", num_envs=n, max_steps=8, **options) for n in (1, None, 3))
+    many.set_seed(0)
+    start = many.reset()["state"][0]
+    tds = [env.reset_to(start) for env in (one, unbatched, many)]
+    gen = torch.Generator().manual_seed(1)
+    envs = (one, unbatched, many)
+    for t in range(12):
+        action = torch.rand(one.arm.dof, generator=gen) * 2.4 - 1.2  # beyond [-1, 1]: clipped
+        tds = [env.step(td.set("action", action.expand(*env.batch_size, -1).clone())) for env, td in zip(envs, tds)]
+        outs = [td["next"] for td in tds]
+        for key in outs[0].keys():
+            a, b, c = outs[0][key][0], outs[1][key], outs[2][key][0]
+            assert a.dtype == b.dtype == c.dtype and a.shape == b.shape == c.shape, key
+            if a.is_floating_point():  # the same bits, signed zeros included
+                a, b, c = (x.view(torch.int32 if x.dtype == torch.float32 else torch.int64) for x in (a, b, c))
+            assert torch.equal(a, c) and torch.equal(b, c), (t, key)
+        tds = [step_mdp(td) for td in tds]
