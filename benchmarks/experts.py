@@ -26,6 +26,9 @@ TASKS = {
     "zoo:kinova-reach": {},
     "dmc:reacher-easy": {},
     "robosuite:Lift": {},
+    "robosuite:Stack": {"horizon": 150},
+    "robosuite:NutAssemblySquare": {"horizon": 200},
+    "robosuite:PickPlaceCan": {"horizon": 250},
 }
 
 

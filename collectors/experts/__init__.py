@@ -40,6 +40,24 @@ def _lift(env):
     return LiftExpert()
 
 
+def _stack(env):
+    from .pick_place import make_stack_expert
+
+    return make_stack_expert(env)
+
+
+def _pick_place_can(env):
+    from .pick_place import make_pick_place_can_expert
+
+    return make_pick_place_can_expert(env)  # reads the can's bin centre from env once
+
+
+def _square_nut(env):
+    from .nut_assembly import make_square_nut_expert
+
+    return make_square_nut_expert(env)  # reads the square peg's position from env once
+
+
 #: spec -> factory(env) -> expert module.
 EXPERTS: dict[str, Callable] = {
     "zoo:reach-2dof": _zoo,
@@ -50,6 +68,9 @@ EXPERTS: dict[str, Callable] = {
     "dmc:reacher-easy": _reacher,
     "dmc:reacher-hard": _reacher,
     "robosuite:Lift": _lift,
+    "robosuite:Stack": _stack,
+    "robosuite:PickPlaceCan": _pick_place_can,
+    "robosuite:NutAssemblySquare": _square_nut,
 }
 
 

@@ -41,7 +41,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["LiftExpert"]
+__all__ = ["LiftExpert", "rotation_to_rotvec"]
 
 #: robosuite's default OSC_POSE scaling: an action of 1 is 5 cm / 0.5 rad per step.
 OSC_POS_SCALE, OSC_ROT_SCALE = 0.05, 0.5
@@ -98,6 +98,11 @@ class LiftExpert(TensorDictModuleBase):
 
     in_keys = ["eef_pose", "object_poses", "gripper", "subtask_signals"]
     out_keys = ["action"]
+    #: The task the expert is written for (named in shape errors).
+    task = "robosuite:Lift"
+    #: Yaw symmetry of the grasped object (rad): the fingers may close across it at any
+    #: multiple of this (a cube: a quarter turn); ``None`` for any yaw (a cylinder).
+    yaw_period: float | None = math.pi / 2
 
     def __init__(
         self,
@@ -120,26 +125,28 @@ class LiftExpert(TensorDictModuleBase):
         self.close_tol, self.funnel, self.yaw_funnel, self.open_gap = close_tol, funnel, yaw_funnel, open_gap
         self.kp_pos, self.kp_rot = kp_pos, kp_rot
 
-    @staticmethod
-    def _check(name: str, value: torch.Tensor, tail: tuple[int, ...]) -> None:
-        if tuple(value.shape[-len(tail) :]) != tail:
+    def _check(self, name: str, value: torch.Tensor, tail: tuple[int, ...]) -> None:
+        if value.dim() < len(tail) or tuple(value.shape[-len(tail) :]) != tail:
             raise ValueError(
-                f"LiftExpert expects {name} [..., {', '.join(map(str, tail))}] (robosuite:Lift with one Panda), "
-                f"got shape {tuple(value.shape)}: make the env with make_env('robosuite:Lift')"
+                f"{type(self).__name__} expects {name} [..., {', '.join(map(str, tail))}] ({self.task} with one "
+                f"Panda), got shape {tuple(value.shape)}: make the env with make_env('{self.task}')"
             )
 
     def target_rotation(self, eef_rot: torch.Tensor, cube_rot: torch.Tensor) -> torch.Tensor:
         """Gripper-down orientation ``[..., 3, 3]`` whose finger axis is on the nearest cube face normal.
+
+        With ``yaw_period`` ``None`` it keeps the gripper's own yaw (only levels it).
 
         Args:
             eef_rot: ``[..., 3, 3]`` grip-site rotation, world frame (x axis = finger axis).
             cube_rot: ``[..., 3, 3]`` cube rotation, world frame.
         """
         yaw_eef = torch.atan2(eef_rot[..., 1, 0], eef_rot[..., 0, 0])
-        yaw_cube = torch.atan2(cube_rot[..., 1, 0], cube_rot[..., 0, 0])
-        quarter = math.pi / 2
-        err = torch.remainder(yaw_cube - yaw_eef + quarter / 2, quarter) - quarter / 2
-        yaw = yaw_eef + err
+        yaw = yaw_eef
+        if self.yaw_period is not None:  # else: any yaw grasps it, keep the gripper's
+            yaw_cube = torch.atan2(cube_rot[..., 1, 0], cube_rot[..., 0, 0])
+            period = self.yaw_period
+            yaw = yaw_eef + torch.remainder(yaw_cube - yaw_eef + period / 2, period) - period / 2
         c, s, z, o = torch.cos(yaw), torch.sin(yaw), torch.zeros_like(yaw), torch.ones_like(yaw)
         # columns: x = (c, s, 0), y = (s, -c, 0), z = (0, 0, -1)
         return torch.stack((torch.stack((c, s, z), -1), torch.stack((s, -c, z), -1), torch.stack((z, z, -o), -1)), -1)
@@ -159,12 +166,41 @@ class LiftExpert(TensorDictModuleBase):
         cube = object_poses[..., 0, :, :].to(torch.float64)
         grasp = grasp.reshape(eef.shape[:-2]).bool()
         gap = (gripper[..., 0, 0] - gripper[..., 0, 1]).to(torch.float64)
-        p_eef, p_cube = eef[..., :3, 3], cube[..., :3, 3]
-        r_eef = eef[..., :3, :3]
+        p_eef = eef[..., :3, 3]
 
-        r_target = self.target_rotation(r_eef, cube[..., :3, :3])
+        approach, rot_err, at_grasp = self.grasp_funnel(eef, cube, gap)
+        # hold and lift: stay over the cube, rise to lift_z
+        lift = p_eef.clone()
+        lift[..., 2] = self.lift_z
+
+        close = grasp | at_grasp
+        target = torch.where(grasp[..., None], lift, torch.where(at_grasp[..., None], p_eef, approach))
+        # keep turning only while approaching: once closing, hold the orientation
+        rot_err = torch.where(close[..., None], torch.zeros_like(rot_err), rot_err)
+        return self.to_action(target - p_eef, rot_err, close)
+
+    def grasp_funnel(
+        self, eef: torch.Tensor, obj: torch.Tensor, gap: torch.Tensor, r_target: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The approach / turn / descend funnel onto an object, and whether to close.
+
+        Args:
+            eef: ``[..., 4, 4]`` grip-site pose, world frame (float64).
+            obj: ``[..., 4, 4]`` the object's pose, world frame (float64).
+            gap: ``[...]`` finger opening (sum of the two finger joints, m).
+            r_target: ``[..., 3, 3]`` grasp orientation; default :meth:`target_rotation`.
+
+        Returns:
+            ``(approach [..., 3], rot_err [..., 3], at_grasp [...])``: the point to servo the
+            grip site to (on the funnel above the grasp point), the world-frame axis-angle
+            from the grip site's orientation to the grasp orientation, and whether the grip
+            site is at the grasp point (within ``close_tol`` in xy and height).
+        """
+        p_eef, p_obj, r_eef = eef[..., :3, 3], obj[..., :3, 3], eef[..., :3, :3]
+        if r_target is None:
+            r_target = self.target_rotation(r_eef, obj[..., :3, :3])
         rot_err = rotation_to_rotvec(r_target @ r_eef.transpose(-1, -2))  # world frame
-        grasp_point = p_cube + torch.tensor([0.0, 0.0, self.grasp_offset], dtype=p_cube.dtype)
+        grasp_point = p_obj + torch.tensor([0.0, 0.0, self.grasp_offset], dtype=p_obj.dtype)
         xy_err = (grasp_point[..., :2] - p_eef[..., :2]).norm(dim=-1)
         z_err = (p_eef[..., 2] - grasp_point[..., 2]).abs()
 
@@ -177,17 +213,13 @@ class LiftExpert(TensorDictModuleBase):
         )
         approach = grasp_point.clone()
         approach[..., 2] = approach[..., 2] + misalignment.clamp(max=self.hover)
-        # hold and lift: stay over the cube, rise to lift_z
-        lift = p_eef.clone()
-        lift[..., 2] = self.lift_z
-
         at_grasp = (xy_err < self.close_tol) & (z_err < self.close_tol)
-        close = grasp | at_grasp
-        target = torch.where(grasp[..., None], lift, torch.where(at_grasp[..., None], p_eef, approach))
-        # keep turning only while approaching: once closing, hold the orientation
-        rot_err = torch.where(close[..., None], torch.zeros_like(rot_err), rot_err)
+        return approach, rot_err, at_grasp
 
-        dpos = (self.kp_pos * (target - p_eef) / OSC_POS_SCALE).clamp(-1.0, 1.0)
+    def to_action(self, dpos: torch.Tensor, rot_err: torch.Tensor, close: torch.Tensor) -> torch.Tensor:
+        """OSC_POSE action ``[..., 7]`` float32 from a position error ``[..., 3]`` (m), a rotation
+        error ``[..., 3]`` (axis-angle, rad, world frame) and a close flag ``[...]``."""
+        dpos = (self.kp_pos * dpos / OSC_POS_SCALE).clamp(-1.0, 1.0)
         drot = (self.kp_rot * rot_err / OSC_ROT_SCALE).clamp(-1.0, 1.0)
         grip = torch.where(close, 1.0, -1.0).to(dpos.dtype)[..., None]
         return torch.cat((dpos, drot, grip), -1).to(torch.float32)
