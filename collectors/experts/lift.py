@@ -66,6 +66,21 @@ def rotation_to_rotvec(rotation: torch.Tensor) -> torch.Tensor:
     return skew * scale[..., None]
 
 
+def read_inputs(check, eef_pose: torch.Tensor, object_poses: torch.Tensor, gripper: torch.Tensor, grasp: torch.Tensor,
+                *, n_objects: int, obj_index: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The one-Panda experts' inputs, shape-checked by ``check(name, value, tail)``: the grip-site pose
+    and the handled object's pose ``[..., 4, 4]`` (float64), the grasp signal ``[...]`` (bool) and the
+    finger opening ``[...]`` (float64, the sum of the two finger joints' distances from closed)."""
+    check("eef_pose", eef_pose, (1, 4, 4))
+    check("object_poses", object_poses, (n_objects, 4, 4))
+    check("gripper", gripper, (1, 2))
+    eef = eef_pose[..., 0, :, :].to(torch.float64)
+    obj = object_poses[..., obj_index, :, :].to(torch.float64)
+    grasp = grasp.reshape(eef.shape[:-2]).bool()
+    gap = (gripper[..., 0, 0] - gripper[..., 0, 1]).to(torch.float64)
+    return eef, obj, grasp, gap
+
+
 class LiftExpert(TensorDictModuleBase):
     """Approach, turn, descend, close, lift: a stateless pose-servo expert for Lift.
 
@@ -159,13 +174,7 @@ class LiftExpert(TensorDictModuleBase):
         grasp: torch.Tensor,
     ) -> torch.Tensor:
         """The expert's OSC_POSE action ``[..., 7]`` (see the class docstring for the inputs)."""
-        self._check("eef_pose", eef_pose, (1, 4, 4))
-        self._check("object_poses", object_poses, (1, 4, 4))
-        self._check("gripper", gripper, (1, 2))
-        eef = eef_pose[..., 0, :, :].to(torch.float64)
-        cube = object_poses[..., 0, :, :].to(torch.float64)
-        grasp = grasp.reshape(eef.shape[:-2]).bool()
-        gap = (gripper[..., 0, 0] - gripper[..., 0, 1]).to(torch.float64)
+        eef, cube, grasp, gap = read_inputs(self._check, eef_pose, object_poses, gripper, grasp, n_objects=1)
         p_eef = eef[..., :3, 3]
 
         approach, rot_err, at_grasp = self.grasp_funnel(eef, cube, gap)

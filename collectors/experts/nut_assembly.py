@@ -67,7 +67,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from .lift import OSC_POS_SCALE, OSC_ROT_SCALE, rotation_to_rotvec
+from .lift import OSC_POS_SCALE, OSC_ROT_SCALE, read_inputs, rotation_to_rotvec
 
 __all__ = ["SquareNutExpert", "make_square_nut_expert", "PEG_POS", "TABLE_Z"]
 
@@ -297,13 +297,7 @@ class SquareNutExpert(TensorDictModuleBase):
         grasp: torch.Tensor,
     ) -> torch.Tensor:
         """The expert's OSC_POSE action ``[..., 7]`` (see the class docstring for the inputs)."""
-        self._check("eef_pose", eef_pose, (1, 4, 4))
-        self._check("object_poses", object_poses, (2, 4, 4))
-        self._check("gripper", gripper, (1, 2))
-        eef = eef_pose[..., 0, :, :].to(torch.float64)
-        nut = object_poses[..., 0, :, :].to(torch.float64)
-        grasp = grasp.reshape(eef.shape[:-2]).bool()
-        gap = (gripper[..., 0, 0] - gripper[..., 0, 1]).to(torch.float64)
+        eef, nut, grasp, gap = read_inputs(self._check, eef_pose, object_poses, gripper, grasp, n_objects=2)
         p_eef, p_nut, r_eef = eef[..., :3, 3], nut[..., :3, 3], eef[..., :3, :3]
         yaw_eef, yaw_nut = _yaw(r_eef), _yaw(nut[..., :3, :3])
         dtype = p_eef.dtype

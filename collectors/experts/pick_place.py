@@ -56,7 +56,7 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 
-from .lift import OSC_POS_SCALE, LiftExpert, rotation_to_rotvec
+from .lift import OSC_POS_SCALE, LiftExpert, read_inputs, rotation_to_rotvec
 
 __all__ = [
     "PickPlaceExpert",
@@ -219,13 +219,8 @@ class PickPlaceExpert(LiftExpert):
     ) -> torch.Tensor:
         """The expert's OSC_POSE action ``[..., 7]`` (see the class docstring for the inputs;
         ``grasp`` is the grasp signal alone, ``[...]`` or ``[..., 1]``)."""
-        self._check("eef_pose", eef_pose, (1, 4, 4))
-        self._check("object_poses", object_poses, (self.n_objects, 4, 4))
-        self._check("gripper", gripper, (1, 2))
-        eef = eef_pose[..., 0, :, :].to(torch.float64)
-        obj = object_poses[..., self.obj_index, :, :].to(torch.float64)
-        grasp = grasp.reshape(eef.shape[:-2]).bool()
-        gap = (gripper[..., 0, 0] - gripper[..., 0, 1]).to(torch.float64)
+        eef, obj, grasp, gap = read_inputs(self._check, eef_pose, object_poses, gripper, grasp,
+                                           n_objects=self.n_objects, obj_index=self.obj_index)
         p_eef, p_obj, r_eef = eef[..., :3, 3], obj[..., :3, 3], eef[..., :3, :3]
         place = self.place_point(object_poses)
 
