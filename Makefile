@@ -16,7 +16,9 @@ venv: $(STAMP)
 
 # Order matters: torch first from the local CPU wheel, and every later line repeats
 # torch==2.13.0 so pip never swaps in a CUDA build. robosuite goes in with --no-deps
-# (it pins mink==0.0.5 / opencv-python, which it never imports).
+# (it pins mink==0.0.5 / opencv-python, which it never imports). robomimic too (its reader
+# checks our files in the tests; its full deps pull torchvision, which only its models need).
+# ray: the MimicGen generator's cluster backend.
 $(STAMP): pyproject.toml Makefile
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
@@ -25,6 +27,8 @@ $(STAMP): pyproject.toml Makefile
 	$(PIP) install -q torch==2.13.0 mujoco==3.8.1 dm-control==1.0.41 mink==1.2.0 \
 	    opencv-python-headless "gymnasium[mujoco]==1.4.0" pytest quadprog
 	$(PIP) install -q --no-deps robosuite==1.5.2
+	$(PIP) install -q --no-deps robomimic==0.3.0 six==1.17.0
+	$(PIP) install -q torch==2.13.0 ray==2.53.0
 	$(PIP) install -q torch==2.13.0 mujoco==3.8.1 numba scipy pillow termcolor tqdm
 	$(PIP) install -q torch==2.13.0 -e ".[test]"
 	$(PY) -c "import torch, torchrl, robosuite, robozoo; assert torch.__version__.startswith('2.13.0'), torch.__version__"

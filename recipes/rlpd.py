@@ -2,7 +2,7 @@
 symmetric 50/50 offline/online batches + a high update-to-data ratio.
 
     python recipes/rlpd.py [--env zoo:reach-2dof] [--demos 100 | --demos PATH.hdf5]
-        [--offline-ratio 0.5] [--seeded-buffer] [--num-qs 10] [--num-min-qs 2] [--utd-ratio 10]
+        [--offline-ratio 0.5] [--seeded-buffer] [--num-qs 10] [--num-min-qs 2] [--utd-ratio 5]
         [--layernorm/--no-layernorm] [--backup-entropy/--no-backup-entropy] [--depth 2]
         [--smoke] [--out DIR] [--seed N] [--resume]
 
@@ -48,7 +48,7 @@ class Config(OffPolicyConfig):
     """E, number of critics"""
     num_min_qs: int = 2
     """Z, size of the random critic subset the target minimises over"""
-    utd_ratio: int = 10
+    utd_ratio: int = 5
     """G, critic steps per env step (the update-to-data ratio)"""
     layernorm: bool = True
     """LayerNorm after every hidden layer of the critics"""
@@ -69,6 +69,7 @@ class Config(OffPolicyConfig):
     total_env_steps: int = 4000
     warmup_steps: int = 100
     eval_every: int = 250
+    final_eval_episodes: int | None = 100
     checkpoint_every: int = 1000
     log_every: int = 250
     torch_threads: int = 2
@@ -79,7 +80,7 @@ class Config(OffPolicyConfig):
 #: What --smoke changes (fields left at their defaults): a budget of seconds, eager (compiling costs more than it saves).
 #: A flag given with its default value cannot be told apart from one left unset, so it is overridden too.
 SMOKE = dict(total_env_steps=1000, utd_ratio=4, num_qs=4, hidden=64, batch_size=64, eval_every=250, eval_episodes=20,
-             warmup_steps=50, demos="50", log_every=50, torch_threads=1, compile=False)
+             final_eval_episodes=20, warmup_steps=50, demos="50", log_every=50, torch_threads=1, compile=False)
 
 
 #: The default task's options (``--env`` left at its default): why these, in docs/ARCHITECTURE.md.

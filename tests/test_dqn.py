@@ -284,9 +284,11 @@ def test_dqn_solves_a_contextual_bandit_through_the_shared_trainer(tmp_path):
     run = RunOutputs(str(tmp_path / "dqn"), RunConfig(), total_env_steps=300)
     trainer = Trainer(env, policy, updater, SymmetricSampler(None, online, batch_size=32, offline_ratio=0.0), online,
                       run, total_env_steps=300, warmup_steps=50, eval_env=eval_env, eval_every=300, eval_episodes=20,
-                      log_every=100, checkpoint_every=1000)
+                      final_eval_episodes=50, log_every=100, checkpoint_every=1000)
     final = trainer.train()
     assert final["success_rate"] == 1.0
+    # the evaluation at total_env_steps is the larger final one, and is not repeated
+    assert [(h["env_steps"], h["episodes"]) for h in trainer.history] == [(0, 20), (300, 50)]
     assert policy[1].eps.item() == pytest.approx(0.05)
 
 

@@ -59,6 +59,25 @@ def test_generation_survives_a_dead_worker_and_writes_valid_files(lift_sources, 
     again, _ = load_sources(tmp_path / "demo.hdf5", task_spec("Lift"))
     assert len(again) == 2 and again[0].ends[0] < again[0].T
     assert not (tmp_path / "demo.hdf5.partial").exists()
+    _robomimic_reads(tmp_path / "demo.hdf5", num_demos=2)
+
+
+def _robomimic_reads(path, num_demos):
+    """robomimic's own reader (``SequenceDataset``, sequences of 10 as BC-RNN trains on) loads the file."""
+    obs_utils = pytest.importorskip("robomimic.utils.obs_utils")
+    from robomimic.utils.dataset import SequenceDataset
+
+    with h5py.File(path) as f:
+        obs_keys = list(f["data/demo_0/obs"].keys())
+        total = sum(f[f"data/{k}"].attrs["num_samples"] for k in f["data"].keys())
+        assert len(f["data"].keys()) == num_demos
+    obs_utils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": obs_keys}})
+    ds = SequenceDataset(hdf5_path=str(path), obs_keys=obs_keys, dataset_keys=("actions", "rewards", "dones"),
+                         seq_length=10, pad_seq_length=True, load_next_obs=True, hdf5_cache_mode="low_dim",
+                         hdf5_use_swmr=True, filter_by_attribute=None)
+    assert len(ds) == total  # one sequence per step (padded at the end)
+    item = ds[0]
+    assert item["actions"].shape == (10, 7) and item["obs"][obs_keys[0]].shape[0] == 10
 
 
 def test_demo_noise_replays_a_source_with_noise_from_a_new_state(lift_sources):

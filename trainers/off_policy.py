@@ -52,6 +52,9 @@ class Trainer:
             training episode short.
         eval_policy: the deterministic policy to evaluate (default: ``policy``).
         eval_every, eval_episodes: evaluation period (env steps) and size.
+        final_eval_episodes: size of the evaluation at ``total_env_steps``, the run's reported
+            result (default: ``eval_episodes``); a larger final evaluation narrows its error
+            bar (20 episodes: ±9 points at 80 %; 100: ±4) for the cost of one evaluation.
         log_every: period (env steps) of ``train/`` and ``loss/`` metrics.
         checkpoint_every: period (env steps) of ``checkpoint.pt``.
         writer: optional map from each step's transitions ``[B]`` to the rows written to
@@ -74,6 +77,7 @@ class Trainer:
         eval_policy: Callable[[TensorDictBase], TensorDictBase] | None = None,
         eval_every: int = 5000,
         eval_episodes: int = 10,
+        final_eval_episodes: int | None = None,
         log_every: int = 1000,
         checkpoint_every: int = 10_000,
         writer: Callable[[TensorDictBase], TensorDictBase] | None = None,
@@ -86,6 +90,7 @@ class Trainer:
             raise ValueError("Trainer: eval_env must be another env instance than env (evaluation resets it)")
         self.eval_env, self.eval_policy = eval_env, eval_policy or policy
         self.eval_every, self.eval_episodes = eval_every, eval_episodes
+        self.final_eval_episodes = final_eval_episodes or eval_episodes
         self.log_every, self.checkpoint_every = log_every, checkpoint_every
         self.env_steps, self.episodes = 0, 0
         self.history: list[dict] = []  # evaluation results, in order
@@ -94,7 +99,8 @@ class Trainer:
         self.writer = writer
 
     #: the run-config fields :meth:`from_config` reads (every Trainer recipe's Config has them)
-    CONFIG_FIELDS = ("total_env_steps", "warmup_steps", "eval_every", "eval_episodes", "checkpoint_every", "log_every")
+    CONFIG_FIELDS = ("total_env_steps", "warmup_steps", "eval_every", "eval_episodes", "final_eval_episodes",
+                     "checkpoint_every", "log_every")
 
     @classmethod
     def from_config(cls, cfg, env: EnvBase, policy, updater: Updater, sampler, online: ReplayBuffer, run: RunOutputs,
@@ -135,16 +141,18 @@ class Trainer:
         self.run.save_checkpoint(self.state_dict(), self.env_steps)
 
     # -- loop -----------------------------------------------------------------------
-    def evaluate(self) -> dict:
-        """Evaluate the deterministic policy; logs ``eval/success_rate`` and ``eval/return_mean``."""
-        res = evaluate(self.eval_env, self.eval_policy, self.eval_episodes)
+    def evaluate(self, episodes: int | None = None) -> dict:
+        """Evaluate the deterministic policy on ``episodes`` (default ``eval_episodes``) episodes;
+        logs ``eval/success_rate`` and ``eval/return_mean``."""
+        episodes = episodes or self.eval_episodes
+        res = evaluate(self.eval_env, self.eval_policy, episodes)
         res["env_steps"], res["train_env_steps"] = self.env_steps, self.env_steps
         metrics = {"eval/return_mean": res["return_mean"]}
         if res["success_rate"] is not None:
             metrics["eval/success_rate"] = res["success_rate"]
         self.run.log(metrics, self.env_steps)
         self.history.append({**{k: res[k] for k in ("env_steps", "success_rate", "return_mean")},
-                             "wall_s": round(self.run.wall_s, 1)})  # wall_s: time-to-success curves
+                             "episodes": episodes, "wall_s": round(self.run.wall_s, 1)})  # wall_s: time-to-success curves
         self.last_eval = res
         return res
 
@@ -194,11 +202,11 @@ class Trainer:
                 metrics = {}
             if self.env_steps >= next_eval:
                 next_eval += self.eval_every
-                self.evaluate()
+                self.evaluate(self.final_eval_episodes if self.env_steps >= self.total_env_steps else None)
             if self.env_steps >= next_ckpt:
                 next_ckpt += self.checkpoint_every
                 self._checkpoint()
         if self.last_eval is None or self.last_eval["env_steps"] != self.env_steps:
-            self.evaluate()
+            self.evaluate(self.final_eval_episodes)
         self._checkpoint()
         return self.last_eval

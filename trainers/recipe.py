@@ -58,6 +58,8 @@ class OffPolicyConfig(RunConfig):
     """env steps between evaluations"""
     eval_episodes: int = 20
     """episodes per evaluation (deterministic policy)"""
+    final_eval_episodes: int | None = None
+    """episodes of the last evaluation, the reported result (default: eval_episodes)"""
     eval_envs: int = 10
     """evaluation envs stepped together (natively batched for the zoo arms, a SerialEnv otherwise)"""
     checkpoint_every: int = 5000

@@ -81,7 +81,38 @@ def read_inputs(check, eef_pose: torch.Tensor, object_poses: torch.Tensor, gripp
     return eef, obj, grasp, gap
 
 
-class LiftExpert(TensorDictModuleBase):
+class GraspSignalExpert(TensorDictModuleBase):
+    """What the one-Panda robosuite experts share: their keys, input shape checks, option checks and
+    ``forward`` (``action(eef_pose, object_poses, gripper, grasp signal)``, written by each subclass)."""
+
+    in_keys = ["eef_pose", "object_poses", "gripper", "subtask_signals"]
+    out_keys = ["action"]
+    #: The task the expert is written for (named in shape errors).
+    task = "robosuite:Lift"
+
+    def require_positive(self, **options: float) -> None:
+        """Raise a ValueError naming the first option that is not ``> 0``."""
+        for opt, value in options.items():
+            if not value > 0:
+                raise ValueError(f"{type(self).__name__}: {opt} must be > 0, got {value}")
+
+    def _check(self, name: str, value: torch.Tensor, tail: tuple[int, ...]) -> None:
+        if value.dim() < len(tail) or tuple(value.shape[-len(tail) :]) != tail:
+            raise ValueError(
+                f"{type(self).__name__} expects {name} [..., {', '.join(map(str, tail))}] ({self.task} with one "
+                f"Panda), got shape {tuple(value.shape)}: make the env with make_env('{self.task}')"
+            )
+
+    def action(self, eef_pose, object_poses, gripper, grasp) -> torch.Tensor:
+        raise NotImplementedError
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        grasp = tensordict.get("subtask_signals")[..., :1]  # the grasp signal comes first in every task
+        return tensordict.set("action", self.action(tensordict.get("eef_pose"), tensordict.get("object_poses"),
+                                                    tensordict.get("gripper"), grasp))
+
+
+class LiftExpert(GraspSignalExpert):
     """Approach, turn, descend, close, lift: a stateless pose-servo expert for Lift.
 
     Args:
@@ -111,10 +142,6 @@ class LiftExpert(TensorDictModuleBase):
         rotation as axis-angle in the base frame (3), gripper (-1 open, +1 close).
     """
 
-    in_keys = ["eef_pose", "object_poses", "gripper", "subtask_signals"]
-    out_keys = ["action"]
-    #: The task the expert is written for (named in shape errors).
-    task = "robosuite:Lift"
     #: Yaw symmetry of the grasped object (rad): the fingers may close across it at any
     #: multiple of this (a cube: a quarter turn); ``None`` for any yaw (a cylinder).
     yaw_period: float | None = math.pi / 2
@@ -133,19 +160,10 @@ class LiftExpert(TensorDictModuleBase):
         kp_rot: float = 1.0,
     ):
         super().__init__()
-        for opt, value in (("hover", hover), ("close_tol", close_tol), ("kp_pos", kp_pos), ("kp_rot", kp_rot)):
-            if not value > 0:
-                raise ValueError(f"LiftExpert: {opt} must be > 0, got {value}")
+        self.require_positive(hover=hover, close_tol=close_tol, kp_pos=kp_pos, kp_rot=kp_rot)
         self.hover, self.grasp_offset, self.lift_z = hover, grasp_offset, lift_z
         self.close_tol, self.funnel, self.yaw_funnel, self.open_gap = close_tol, funnel, yaw_funnel, open_gap
         self.kp_pos, self.kp_rot = kp_pos, kp_rot
-
-    def _check(self, name: str, value: torch.Tensor, tail: tuple[int, ...]) -> None:
-        if value.dim() < len(tail) or tuple(value.shape[-len(tail) :]) != tail:
-            raise ValueError(
-                f"{type(self).__name__} expects {name} [..., {', '.join(map(str, tail))}] ({self.task} with one "
-                f"Panda), got shape {tuple(value.shape)}: make the env with make_env('{self.task}')"
-            )
 
     def target_rotation(self, eef_rot: torch.Tensor, cube_rot: torch.Tensor) -> torch.Tensor:
         """Gripper-down orientation ``[..., 3, 3]`` whose finger axis is on the nearest cube face normal.
@@ -233,14 +251,3 @@ class LiftExpert(TensorDictModuleBase):
         grip = torch.where(close, 1.0, -1.0).to(dpos.dtype)[..., None]
         return torch.cat((dpos, drot, grip), -1).to(torch.float32)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(
-            "action",
-            self.action(
-                tensordict.get("eef_pose"),
-                tensordict.get("object_poses"),
-                tensordict.get("gripper"),
-                tensordict.get("subtask_signals")[..., :1],
-            ),
-        )
-        return tensordict

@@ -64,10 +64,8 @@ import math
 from typing import Sequence
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
-from .lift import OSC_POS_SCALE, OSC_ROT_SCALE, read_inputs, rotation_to_rotvec
+from .lift import OSC_POS_SCALE, OSC_ROT_SCALE, GraspSignalExpert, read_inputs, rotation_to_rotvec
 
 __all__ = ["SquareNutExpert", "make_square_nut_expert", "PEG_POS", "TABLE_Z"]
 
@@ -90,7 +88,7 @@ def _down_rotation(yaw: torch.Tensor) -> torch.Tensor:
     return torch.stack((torch.stack((c, s, z), -1), torch.stack((s, -c, z), -1), torch.stack((z, z, -o), -1)), -1)
 
 
-class SquareNutExpert(TensorDictModuleBase):
+class SquareNutExpert(GraspSignalExpert):
     """Grasp the square nut by its handle, carry it over the square peg, square it, slide it down.
 
     Args:
@@ -157,8 +155,7 @@ class SquareNutExpert(TensorDictModuleBase):
         rotation as axis-angle in the base frame (3), gripper (-1 open, +1 close).
     """
 
-    in_keys = ["eef_pose", "object_poses", "gripper", "subtask_signals"]
-    out_keys = ["action"]
+    task = _ENV
 
     def __init__(
         self,
@@ -197,19 +194,7 @@ class SquareNutExpert(TensorDictModuleBase):
         peg = torch.as_tensor(peg_pos, dtype=torch.float64).reshape(-1)
         if peg.shape != (3,) or not torch.isfinite(peg).all():
             raise ValueError(f"SquareNutExpert: peg_pos must be a finite (x, y, z), got {peg_pos!r}")
-        for opt, value in (
-            ("hover", hover),
-            ("close_tol", close_tol),
-            ("clear", clear),
-            ("place_tol", place_tol),
-            ("descend_speed", descend_speed),
-            ("kp_pos", kp_pos),
-            ("kp_fine", kp_fine),
-            ("fine_band", fine_band),
-            ("kp_rot", kp_rot),
-        ):
-            if not value > 0:
-                raise ValueError(f"SquareNutExpert: {opt} must be > 0, got {value}")
+        self.require_positive(hover=hover, close_tol=close_tol, clear=clear, place_tol=place_tol, descend_speed=descend_speed, kp_pos=kp_pos, kp_fine=kp_fine, fine_band=fine_band, kp_rot=kp_rot)
         self.peg_pos, self.peg_yaw, self.table_z = peg, float(peg_yaw), float(table_z)
         self.peg_top = float(peg[2]) + peg_height
         self.handle_x, self.grasp_offset, self.hover = handle_x, grasp_offset, hover
@@ -235,13 +220,6 @@ class SquareNutExpert(TensorDictModuleBase):
         self.place_tol, self.retreat_z, self.descend_speed = place_tol, retreat_z, descend_speed
         self.kp_pos, self.kp_fine, self.fine_band, self.kp_rot = kp_pos, kp_fine, fine_band, kp_rot
 
-    @staticmethod
-    def _check(name: str, value: torch.Tensor, tail: tuple[int, ...]) -> None:
-        if tuple(value.shape[-len(tail) :]) != tail:
-            raise ValueError(
-                f"SquareNutExpert expects {name} [..., {', '.join(map(str, tail))}] ({_ENV} with one Panda), "
-                f"got shape {tuple(value.shape)}: make the env with make_env('{_ENV}')"
-            )
 
     def _outside(self, yaw: torch.Tensor) -> torch.Tensor:
         """How far (rad) a continuous hand yaw lies outside ``yaw_limits``."""
@@ -376,18 +354,6 @@ class SquareNutExpert(TensorDictModuleBase):
         drot = (self.kp_rot * rot_err / OSC_ROT_SCALE).clamp(-1.0, 1.0)
         grip = torch.where(close, 1.0, -1.0).to(dtype)[..., None]
         return torch.cat((dpos, drot, grip), -1).to(torch.float32)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(
-            "action",
-            self.action(
-                tensordict.get("eef_pose"),
-                tensordict.get("object_poses"),
-                tensordict.get("gripper"),
-                tensordict.get("subtask_signals")[..., :1],
-            ),
-        )
-        return tensordict
 
 
 #: robosuite's ``PegsArena``: the square peg's body ``peg1`` (fixed, not randomised) and the

@@ -167,15 +167,7 @@ class PickPlaceExpert(LiftExpert):
                 f"PickPlaceExpert: target_index {target_index} must be another of the {n_objects} objects "
                 f"than obj_index {obj_index}"
             )
-        for opt, value in (
-            ("carry_height", carry_height),
-            ("rise_band", rise_band),
-            ("place_tol", place_tol),
-            ("placed_radius", placed_radius),
-            ("retreat_height", retreat_height),
-        ):
-            if not value > 0:
-                raise ValueError(f"PickPlaceExpert: {opt} must be > 0, got {value}")
+        self.require_positive(carry_height=carry_height, rise_band=rise_band, place_tol=place_tol, placed_radius=placed_radius, retreat_height=retreat_height)
         if avoid_index is not None and not (0 <= avoid_index < n_objects and avoid_index != obj_index):
             raise ValueError(
                 f"PickPlaceExpert: avoid_index {avoid_index} must be another of the {n_objects} objects "
