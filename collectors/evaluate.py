@@ -25,6 +25,7 @@ def evaluate(
     video_episodes: int = 1,
     fps: int = 25,
     max_env_steps: int | None = 10_000_000,
+    stop_on_success: bool = False,
 ) -> dict:
     """Evaluate ``policy`` for ``episodes`` episodes.
 
@@ -36,6 +37,8 @@ def evaluate(
         video_path: write an MP4 of the first ``video_episodes`` episodes (imageio/ffmpeg).
         fps: video frame rate.
         max_env_steps: safety cap (see :func:`robozoo.collectors.rollout.run_episodes`).
+        stop_on_success: end each episode at its first success (unbatched envs; see
+            :func:`~robozoo.collectors.rollout.run_episodes`).
 
     Returns:
         ``{"success_rate", "return_mean", "return_std", "length_mean", "episodes",
@@ -50,7 +53,8 @@ def evaluate(
     """
     t0 = time.perf_counter()
     render = video_episodes if video_path is not None else 0
-    eps = list(run_episodes(env, policy, episodes, render=render, deterministic=deterministic, max_env_steps=max_env_steps))
+    eps = list(run_episodes(env, policy, episodes, render=render, deterministic=deterministic, max_env_steps=max_env_steps,
+                            stop_on_success=stop_on_success))
     returns = np.array([e.ret for e in eps])
     has_success = getattr(env, "has_success", True)
     out = {

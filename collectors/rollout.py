@@ -76,6 +76,7 @@ def run_episodes(
     render: int = 0,
     deterministic: bool = True,
     max_env_steps: int | None = None,
+    stop_on_success: bool = False,
 ) -> Iterator[Episode]:
     """Run ``policy`` in ``env`` until ``episodes`` episodes have finished.
 
@@ -89,6 +90,9 @@ def run_episodes(
         deterministic: run the policy under ``ExplorationType.DETERMINISTIC``.
         max_env_steps: safety cap on total env steps (an error if hit, so a policy
             that never finishes an episode cannot hang evaluation).
+        stop_on_success: end an episode at its first success (robomimic's rollouts do:
+            robosuite tasks never terminate by themselves, so a solved episode would run
+            on to the horizon); unbatched envs only. Its return counts to that step.
 
     Yields:
         :class:`Episode` s, in the order they finish.
@@ -96,6 +100,9 @@ def run_episodes(
     if len(env.batch_size) > 1:
         raise ValueError(f"run_episodes expects an env with at most one batch dim, got batch_size={env.batch_size}")
     unbatched = len(env.batch_size) == 0
+    if stop_on_success and not unbatched:
+        raise ValueError(f"run_episodes: stop_on_success needs an unbatched env, got batch_size={env.batch_size}; "
+                         "make the env without num_envs")
     B = 1 if unbatched else env.batch_size[0]
     quota = [episodes // B + (i < episodes % B) for i in range(B)]
     done_count = [0] * B
@@ -116,6 +123,10 @@ def run_episodes(
             ret += nxt.get("reward").reshape(B).float()
             success |= nxt.get("success").reshape(B) if "success" in nxt.keys() else False
             done = nxt.get("done").reshape(B)
+            cut = stop_on_success and bool(success[0]) and not bool(done[0])
+            if cut:
+                done = torch.ones_like(done)
+                td_next = env.reset()  # unbatched: the episode ends here, the next starts fresh
             if render and rendered < render:
                 frames.append(env.render_frame())
             for i in range(B):

@@ -88,7 +88,8 @@ def main(cfg: Config) -> dict:
         metrics = pretrain(updater, sample, n, demo_only=False)
         run.advance(n)
         policy.reset()
-        result = evaluate(env, policy, cfg.eval_episodes)
+        # as robomimic's rollouts: an episode ends at its first success (batched zoo envs end there by themselves)
+        result = evaluate(env, policy, cfg.eval_episodes, stop_on_success=not env.batch_size)
         history.append({"step": run.env_steps, "success_rate": result["success_rate"]})
         run.log({"loss/bc": float(metrics["loss/critic"]), "eval/success_rate": result["success_rate"]}, run.env_steps)
         run.save_checkpoint({"actor": actor.state_dict(), "updater": updater.state_dict(), "history": history},

@@ -42,6 +42,15 @@ def test_sources_end_soon_after_success_and_carry_the_commanded_pose(lift_source
         assert f["data/demo_0/datagen_info/target_pose"].shape == (sources[0].batch_size[0], 4, 4)
 
 
+def test_evaluation_can_end_episodes_at_their_first_success(lift_sources):
+    """robomimic-style rollouts: a solved Lift episode ends at its first success, not at the horizon (150)."""
+    from robozoo.collectors import evaluate, make_expert
+
+    _, _, env = lift_sources
+    res = evaluate(env, make_expert(env), 2, stop_on_success=True)
+    assert res["success_rate"] == 1.0 and res["length_mean"] < 100 and res["env_steps"] == 2 * res["length_mean"]
+
+
 def test_generation_survives_a_dead_worker_and_writes_valid_files(lift_sources, tmp_path):
     """One worker process; the first chunk kills it. The chunk runs again, the files are valid."""
     path, _, _ = lift_sources
@@ -60,6 +69,20 @@ def test_generation_survives_a_dead_worker_and_writes_valid_files(lift_sources, 
     assert len(again) == 2 and again[0].ends[0] < again[0].T
     assert not (tmp_path / "demo.hdf5.partial").exists()
     _robomimic_reads(tmp_path / "demo.hdf5", num_demos=2)
+
+
+def test_ray_backend_reruns_the_chunk_of_a_worker_that_died(lift_sources, tmp_path):
+    """The same generation as Ray tasks on a local Ray instance: the crashed task's chunk runs again."""
+    ray = pytest.importorskip("ray")
+    path, _, _ = lift_sources
+    try:
+        stats = generate(path, 1, tmp_path, task_spec("Lift"), env_kwargs={"horizon": 150}, workers=1, backend="ray",
+                         chunk_size=1, die_on_chunks=(0,), max_attempts=4)
+    finally:
+        ray.shutdown()
+    assert stats["backend"] == "ray" and stats["worker_failures"] >= 1 and stats["successes"] == 1
+    demos, _ = read_demos(tmp_path / "demo.hdf5")
+    assert len(demos) == 1 and bool(demos[0]["next", "success"].any())
 
 
 def _robomimic_reads(path, num_demos):

@@ -153,6 +153,9 @@ class _RayPool:
             raise ImportError("backend='ray' needs ray: pip install 'ray==2.53.0' (make venv installs it)") from e
         self.ray = ray
         if not ray.is_initialized():
+            # Ray starts its workers at nice 15; on a machine doing anything else that starves them (a
+            # worker importing torch took 130 s beside two busy processes, 9 s at nice 0). They are the work here.
+            os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(address=address, num_cpus=None if address else max(workers, 1), include_dashboard=False,
                      log_to_driver=False)
         self.remote = ray.remote(num_cpus=1, max_retries=0)(_run_chunk)
