@@ -116,3 +116,22 @@ def test_policy_executes_the_retargeted_segment_then_the_next_subtask():
     p(td)  # subtask b (object b did not move): its targets are the source's own
     assert p.src_demo_inds == [0, 0]
     np.testing.assert_allclose([w[0][0, 3] for w in p.queue][-1], src.target_pose[-1, 0, 0, 3], atol=1e-9)
+
+
+def test_settling_holds_the_last_waypoint_until_the_arm_is_there_before_the_gripper_changes():
+    """settle_tolerance: the close command waits while the eef is > 1 cm from the previous waypoint (at most 3 steps)."""
+    import dataclasses
+
+    src = _source("d", 0.0)  # object a not moved: targets are the source's own
+    p = _policy([src], "random")
+    p.spec = dataclasses.replace(p.spec, settle_tolerance=0.01, max_settle_steps=3)
+    objects = np.stack([_pose(0.0), _pose(1.0)])
+    td = TensorDict(eef_pose=torch.tensor(_pose(0.0)[None], dtype=torch.float32),
+                    object_poses=torch.tensor(objects, dtype=torch.float32))
+    grips = [float(p(td)["action"][6]) for _ in range(12)]  # the eef never moves: always far from the waypoints
+    first_close = grips.index(1.0)
+    # bridge (2) + 4 open steps of the segment, then 3 held steps, then the close goes through
+    assert first_close == 2 + 4 + 3 and grips[:first_close] == [-1.0] * first_close
+    p.reset()
+    p.spec = dataclasses.replace(p.spec, settle_tolerance=None)
+    assert [float(p(td)["action"][6]) for _ in range(12)].index(1.0) == 2 + 4  # MimicGen's default: no wait

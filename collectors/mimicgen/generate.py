@@ -80,6 +80,7 @@ class MimicGenPolicy(TensorDictModuleBase):
         self.subtask, self.src, self.last_target = 0, None, None
         self.src_demo_inds: list[int] = []
         self.queue: deque = deque()
+        self._executed, self._settling = None, 0  # the last (target, gripper) commanded, steps spent settling
 
     @property
     def finished(self) -> bool:
@@ -140,7 +141,14 @@ class MimicGenPolicy(TensorDictModuleBase):
             self._plan(eef, tensordict.get("object_poses").double().numpy())
         action = np.zeros(self.action_dim)
         if self.queue:
-            target, grip, sigma = self.queue.popleft()
+            target, grip, sigma = self.queue[0]
+            if self._must_settle(eef, grip):  # hold the previous waypoint until the arm is there
+                target, grip, sigma = self._executed[0], self._executed[1], 0.0
+                self._settling += 1
+            else:
+                self.queue.popleft()
+                self._settling = 0
+            self._executed = (target, grip)
             a = action_from_target(eef, target, self.frame)  # a_pos = R_b^T (p* - p)/s_pos, a_rot likewise
             a = np.clip(a, -1.0, 1.0)
             if sigma > 0:
@@ -149,6 +157,15 @@ class MimicGenPolicy(TensorDictModuleBase):
             if self.grip_slice is not None:
                 action[self.grip_slice[0] : self.grip_slice[1]] = grip
         return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
+
+
+    def _must_settle(self, eef: np.ndarray, grip) -> bool:
+        tol = self.spec.settle_tolerance
+        if tol is None or self._executed is None or self._settling >= self.spec.max_settle_steps:
+            return False
+        last_target, last_grip = self._executed
+        changes = np.any(np.asarray(grip) != np.asarray(last_grip))
+        return bool(changes) and float(np.linalg.norm(eef[:3, 3] - last_target[:3, 3])) > tol
 
 
 class Attempt:

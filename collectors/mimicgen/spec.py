@@ -81,6 +81,12 @@ class TaskSpec:
         interpolate_from_last_target: start each bridge at the previous segment's last
             commanded pose (MimicGen's default) rather than at the current end effector.
         arm: which arm (index into ``env.arm_names``) the subtasks move.
+        settle_tolerance: before a waypoint that changes the gripper command, keep commanding
+            the previous waypoint until the end effector is within this distance of it (m),
+            for at most ``max_settle_steps`` steps; ``None`` (MimicGen) never waits. Why:
+            the OSC controller lags its waypoints, and a copied close/open that fires before
+            the arm arrives misses the grasp or drops the object short (docs/RESULTS.md,
+            "Why Stack fails").
     """
 
     env: str
@@ -88,6 +94,8 @@ class TaskSpec:
     select_src_per_subtask: bool = False
     interpolate_from_last_target: bool = True
     arm: int = 0
+    settle_tolerance: float | None = None
+    max_settle_steps: int = 10
 
     def __post_init__(self):
         if not self.subtasks:
