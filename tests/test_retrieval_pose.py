@@ -119,3 +119,20 @@ def test_an_empty_or_tiny_cloud_is_named():
     with pytest.raises(ValueError, match="out of view"):
         estimate_pose(_mug(rng), rng.normal(0, 0.001, (30, 3)))  # 30 points in one or two voxels
     assert len(voxel_downsample(np.zeros((10, 3)), 0.005)) == 1
+
+
+def test_interaction_deltas_follow_the_object_wherever_alignment_puts_the_hand():
+    """Replaying a demo's end-effector-frame deltas from Δ·T_WE* gives exactly Δ times the demo's own poses."""
+    from robozoo.collectors.retrieval import MT3Demo
+
+    rng = np.random.default_rng(0)
+    poses = np.stack([yaw_transform(0.1 * t, (0.3 + 0.01 * t, 0.02 * t, 0.2 - 0.01 * t)) for t in range(8)])
+    demo = MT3Demo.from_trajectory("pick up the mug", rng.normal(size=(50, 3)), poses, np.r_[[-1.0] * 5, [1.0] * 3],
+                                   bottleneck_index=3)
+    assert np.allclose(demo.bottleneck, poses[3]) and demo.deltas.shape == (4, 4, 4) and len(demo.gripper) == 5
+    assert np.allclose(demo.interaction_targets(demo.bottleneck), poses[3:])  # from its own bottleneck: itself
+    delta = yaw_transform(-0.7, (0.05, -0.1, 0.0))
+    live = demo.interaction_targets(transfer_pose(delta, demo.bottleneck))
+    assert np.allclose(live, delta @ poses[3:])
+    with pytest.raises(ValueError, match="bottleneck_index"):
+        MT3Demo.from_trajectory("pick up the mug", np.zeros((5, 3)), poses, np.zeros(8), bottleneck_index=7)
