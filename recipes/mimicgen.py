@@ -41,6 +41,8 @@ class Config(RunConfig):
     """source selection (default: the task spec's, nearest-neighbour by object for the built-ins)"""
     action_noise: float = 0.05
     """σ of the action noise (MimicGen: 0.05)"""
+    settle_tolerance: float | None = None
+    """hold the last waypoint before a gripper change until the eef is this close (m); None: never (MimicGen)"""
     workers: int = 2
     """worker processes (0: this process)"""
     backend: Literal["process", "ray"] = "process"
@@ -65,7 +67,7 @@ def main(cfg: Config) -> dict:
     overrides = {"action_noise": cfg.action_noise}
     if cfg.strategy != "default":
         overrides["selection"] = cfg.strategy
-    spec = task_spec(cfg.task, **overrides)
+    spec = dataclasses.replace(task_spec(cfg.task, **overrides), settle_tolerance=cfg.settle_tolerance)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
     if cfg.sources.isdigit():
         env = make_env(spec.env, horizon=cfg.horizon)
