@@ -136,3 +136,15 @@ def test_interaction_deltas_follow_the_object_wherever_alignment_puts_the_hand()
     assert np.allclose(live, delta @ poses[3:])
     with pytest.raises(ValueError, match="bottleneck_index"):
         MT3Demo.from_trajectory("pick up the mug", np.zeros((5, 3)), poses, np.zeros(8), bottleneck_index=7)
+
+
+def test_alignment_goes_above_the_bottleneck_then_straight_down():
+    from robozoo.collectors.retrieval import alignment_waypoints
+
+    start, goal = yaw_transform(0.0, (0.4, 0.0, 0.3)), yaw_transform(1.0, (0.5, 0.2, 0.05))
+    path = alignment_waypoints(start, goal, approach_height=0.1, max_step=0.02)
+    assert np.allclose(path[-1], goal)
+    steps = np.linalg.norm(np.diff(np.concatenate([start[None], path])[:, :3, 3], axis=0), axis=1)
+    assert steps.max() <= 0.02 + 1e-9
+    down = path[:, :3, 3][np.isclose(path[:, 0, 3], 0.5) & np.isclose(path[:, 1, 3], 0.2)]
+    assert np.isclose(down[:, 2].max(), 0.15) and len(down) >= 5  # the pre-approach pose, then the descent

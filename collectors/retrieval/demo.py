@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MT3Demo", "interaction_deltas", "replay_interaction"]
+from ..mimicgen.poses import interpolate_poses
+
+__all__ = ["MT3Demo", "alignment_waypoints", "interaction_deltas", "replay_interaction"]
 
 
 def _inv(T: np.ndarray) -> np.ndarray:
@@ -40,6 +42,23 @@ def replay_interaction(start: np.ndarray, deltas: np.ndarray) -> np.ndarray:
     for D in np.asarray(deltas, dtype=np.float64):
         poses.append(poses[-1] @ D)
     return np.stack(poses)
+
+
+def alignment_waypoints(start: np.ndarray, bottleneck: np.ndarray, *, approach_height: float = 0.08,
+                        max_step: float = 0.02) -> np.ndarray:
+    """MT3's alignment path ``[K, 4, 4]``: to a pre-approach pose ``approach_height`` above the bottleneck
+    (world z, the bottleneck's orientation), then straight down onto it; position steps ≤ ``max_step``
+    (m), orientation slerped on the first leg. The last waypoint is the bottleneck itself."""
+    if approach_height < 0 or max_step <= 0:
+        raise ValueError(f"alignment_waypoints: need approach_height >= 0 and max_step > 0, got {approach_height}, "
+                         f"{max_step}")
+    pre = np.array(bottleneck, dtype=np.float64)
+    pre[2, 3] += approach_height
+    legs = []
+    for a, b in ((np.asarray(start, dtype=np.float64), pre), (pre, np.asarray(bottleneck, dtype=np.float64))):
+        n = max(1, int(np.ceil(np.linalg.norm(b[:3, 3] - a[:3, 3]) / max_step)))
+        legs.append(interpolate_poses(a, b, n))
+    return np.concatenate(legs)
 
 
 @dataclass
