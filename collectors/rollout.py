@@ -123,8 +123,7 @@ def run_episodes(
             ret += nxt.get("reward").reshape(B).float()
             success |= nxt.get("success").reshape(B) if "success" in nxt.keys() else False
             done = nxt.get("done").reshape(B)
-            cut = stop_on_success and bool(success[0]) and not bool(done[0])
-            if cut:
+            if stop_on_success and bool(success[0]) and not bool(done[0]):
                 done = torch.ones_like(done)
                 td_next = env.reset()  # unbatched: the episode ends here, the next starts fresh
             if render and rendered < render:

@@ -158,7 +158,6 @@ class MimicGenPolicy(TensorDictModuleBase):
                 action[self.grip_slice[0] : self.grip_slice[1]] = grip
         return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
 
-
     def _must_settle(self, eef: np.ndarray, grip) -> bool:
         tol = self.spec.settle_tolerance
         if tol is None or self._executed is None or self._settling >= self.spec.max_settle_steps:
