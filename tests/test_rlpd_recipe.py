@@ -22,7 +22,7 @@ def test_rlpd_presets_build(tmp_path):
     from robozoo.replay.mixing import make_online_buffer
 
     env = rlpd.make_task(rlpd.Config())
-    cfg = rlpd.Config(num_qs=3, hidden=16, utd_ratio=2, batch_size=8, layernorm=False)
+    cfg = rlpd.Config(num_qs=3, hidden=16, utd_ratio=2, batch_size=8, layernorm=False, compile=False)  # builds, not compiles
     actor, loss, updater = rlpd.make_agent(cfg, env)
     assert loss.critic_network.norms is None
     from robozoo.collectors import collect_demos, make_expert
