@@ -127,7 +127,11 @@ class MujocoRGBDCamera:
         return RGBDFrame(rgb, depth, geom, self.K.copy(), camera_pose(self.model, data, self.camera))
 
     def close(self) -> None:
-        self._renderer.close()
+        """Free the GL context and drop the renderer (and with it the model it holds)."""
+        if self._renderer is not None:
+            atexit.unregister(self._renderer.close)  # else atexit keeps the renderer and its model alive
+            self._renderer.close()
+            self._renderer = None
 
 
 def _camera_id(model: mujoco.MjModel, camera: int | str) -> int:

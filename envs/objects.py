@@ -26,18 +26,19 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-__all__ = ["OBJECT_CLASSES", "ObjectInstance", "add_object", "make_object", "object_geoms"]
+__all__ = ["HANDLE_OUT", "OBJECT_CLASSES", "ObjectInstance", "add_object", "make_object", "object_geoms"]
 
 #: class -> parameter -> (low, high) in metres (counts are ints).
 OBJECT_CLASSES: dict[str, dict[str, tuple[float, float]]] = {
-    "box": {"sx": (0.015, 0.04), "sy": (0.015, 0.04), "sz": (0.015, 0.04)},
+    "box": {"sx": (0.015, 0.03), "sy": (0.015, 0.03), "sz": (0.015, 0.035)},
     "mug": {"radius": (0.03, 0.045), "height": (0.06, 0.1), "handle": (0.02, 0.035)},
     "bowl": {"radius": (0.05, 0.08), "height": (0.025, 0.045)},
     "peg": {"width": (0.012, 0.02), "height": (0.06, 0.1)},
     "hole": {"opening": (0.016, 0.026), "height": (0.03, 0.05)},
-    "drawer": {"width": (0.1, 0.16), "depth": (0.08, 0.12), "handle": (0.03, 0.06)},
+    "drawer": {"width": (0.1, 0.16), "depth": (0.08, 0.12), "handle": (0.05, 0.08)},
 }
-_WALL, _SEGMENTS = 0.004, 16  # hollow shapes: wall half-thickness and segments per ring
+_WALL, _SEGMENTS = 0.004, 16
+HANDLE_OUT = 0.06  # the drawer's handle bar: this far in front of the tray (m)  # hollow shapes: wall half-thickness and segments per ring
 
 
 @dataclass(frozen=True)
@@ -68,14 +69,15 @@ def _ring(body, name: str, radius: float, height: float, z0: float, rgba) -> Non
 
 
 def add_object(spec: mujoco.MjSpec, obj: ObjectInstance, name: str, pos=(0.0, 0.0, 0.0), yaw: float = 0.0,
-               *, free: bool = True, rgba=(0.8, 0.3, 0.2, 1.0)):
+               *, free: bool = True, mocap: bool = False, rgba=(0.8, 0.3, 0.2, 1.0)):
     """Build ``obj`` into ``spec``'s world as body ``name`` at ``pos`` (its base on z = pos[2]), turned by ``yaw``.
 
-    Movable classes get a free joint (``free``); ``hole`` and the drawer's cabinet are fixed,
-    the drawer's tray slides along the cabinet's x axis (joint ``<name>/slide``). Returns the body.
+    Movable classes get a free joint (``free``); ``hole`` and the drawer's cabinet are fixed
+    (``mocap=True`` makes them mocap bodies, so a scene can move them per episode), the drawer's tray slides along the cabinet's x axis (joint ``<name>/slide``). Returns the body.
     """
     p, rgba = obj.params, list(rgba)
-    body = spec.worldbody.add_body(name=name, pos=list(pos), euler=[0, 0, float(np.degrees(yaw))])
+    body = spec.worldbody.add_body(name=name, pos=list(pos), euler=[0, 0, float(np.degrees(yaw))],
+                                   mocap=bool(mocap and obj.cls in ("hole", "drawer")))
     box = mujoco.mjtGeom.mjGEOM_BOX
     if free and obj.cls not in ("hole", "drawer"):
         body.add_freejoint(name=f"{name}/free")
@@ -108,8 +110,13 @@ def add_object(spec: mujoco.MjSpec, obj: ObjectInstance, name: str, pos=(0.0, 0.
                        damping=2.0)
         tray.add_geom(name=f"{name}/tray", type=box, size=[d - _WALL, w - 2 * _WALL, h * 0.8],
                       pos=[_WALL, 0, h * 0.8 + _WALL], rgba=rgba, mass=0.2)
-        tray.add_geom(name=f"{name}/handle", type=box, size=[0.008, hl, 0.006], pos=[d + 0.012, 0, h], rgba=rgba,
-                      mass=0.01)
+        # a bar 6 cm out on two stubs at its ends, so an open gripper (8 cm) straddles it clear of the front
+        tray.add_geom(name=f"{name}/handle", type=box, size=[0.006, hl, 0.006], pos=[d + HANDLE_OUT, 0, h],
+                      rgba=rgba, mass=0.01)
+        for k, y in enumerate((hl - 0.004, 0.004 - hl)):
+            tray.add_geom(name=f"{name}/stub{k}", type=box, size=[HANDLE_OUT / 2, 0.004, 0.006],
+                          pos=[d + HANDLE_OUT / 2, y, h],
+                          rgba=rgba, mass=0.005)
     return body
 
 

@@ -22,6 +22,7 @@ ZOO_TASKS: dict[str, str] = {
     "reach-4dof": "robozoo.envs.zoo_arm:ZooReachEnv",
     "kinova-reach": "robozoo.envs.kinova:KinovaReachEnv",
     "place-2d": "robozoo.envs.zoo_arm:ZooPlaceEnv",
+    "tabletop": "robozoo.envs.tabletop:TabletopEnv",
 }
 
 #: family prefix -> "module:factory", or a table task name -> "module:factory". Each factory

@@ -30,6 +30,7 @@ import os
 import re
 import tempfile
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -38,7 +39,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase, is_non_tensor
 
-__all__ = ["DatasetError", "write_demos", "read_demos"]
+__all__ = ["DatasetError", "atomic_hdf5", "write_demos", "read_demos"]
 
 
 class DatasetError(ValueError):
@@ -127,24 +128,34 @@ def write_demos(path: str | os.PathLike, episodes: Sequence[TensorDictBase], met
     except (TypeError, ValueError) as e:
         raise _err(path, f"meta is not JSON-serialisable ({e})", key="meta",
                    fix="pass plain dicts/lists/str/numbers, as env.dataset_meta() returns") from e
+    with atomic_hdf5(path) as f:
+        data = f.create_group("data")
+        data.attrs["env_args"] = env_args_json
+        data.attrs["robozoo_meta"] = meta_json
+        data.attrs["total"] = int(sum(ep.batch_size[0] for ep in episodes))
+        for i, ep in enumerate(episodes):
+            _write_demo(data.create_group(f"demo_{i}"), ep, meta, compress, path)
+    return path
+
+
+@contextmanager
+def atomic_hdf5(path: str | os.PathLike):
+    """An ``h5py.File`` open for writing on a temporary file beside ``path``, moved over ``path``
+    (fsync, then :func:`os.replace`) only when the block ends without an error; on an error the
+    temporary file is removed and an existing ``path`` is untouched. Every robozoo HDF5 writer uses it."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
-            data = f.create_group("data")
-            data.attrs["env_args"] = env_args_json
-            data.attrs["robozoo_meta"] = meta_json
-            data.attrs["total"] = int(sum(ep.batch_size[0] for ep in episodes))
-            for i, ep in enumerate(episodes):
-                _write_demo(data.create_group(f"demo_{i}"), ep, meta, compress, path)
+            yield f
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
 
 
 def _check_episodes_for_writing(path: Path, episodes: list) -> None:

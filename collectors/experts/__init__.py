@@ -58,6 +58,12 @@ def _square_nut(env):
     return make_square_nut_expert(env)  # reads the square peg's position from env once
 
 
+def _tabletop(env):
+    from .tabletop import TabletopExpert
+
+    return TabletopExpert(env.task)  # the task fixes the instance's dimensions
+
+
 #: spec -> factory(env) -> expert module.
 EXPERTS: dict[str, Callable] = {
     "zoo:reach-2dof": _zoo,
@@ -65,6 +71,7 @@ EXPERTS: dict[str, Callable] = {
     "zoo:reach-4dof": _zoo,
     "zoo:place-2d": _zoo,
     "zoo:kinova-reach": _kinova,
+    "zoo:tabletop": _tabletop,
     "dmc:reacher-easy": _reacher,
     "dmc:reacher-hard": _reacher,
     "robosuite:Lift": _lift,

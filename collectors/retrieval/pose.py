@@ -157,7 +157,8 @@ class PoseEstimate:
 def estimate_pose(demo_cloud: np.ndarray, live_cloud: np.ndarray, *, dof: int = 4, voxel: float = 0.005,
                   yaw_hypotheses: int = 24, iterations: int = 30, max_correspondence: float = 0.02,
                   min_fitness: float = 0.5, coarse_iterations: int = 8, refine: int = 3,
-                  point_to_plane: bool = True) -> PoseEstimate:
+                  point_to_plane: bool = True, prefer_yaw: float | None = None,
+                  symmetry_tolerance: float = 0.15) -> PoseEstimate:
     """Δ with ``Δ · demo_cloud ≈ live_cloud`` (MT3's centroid + yaw search + ICP, 4-DoF by default).
 
     Args:
@@ -171,6 +172,10 @@ def estimate_pose(demo_cloud: np.ndarray, live_cloud: np.ndarray, *, dof: int = 
         point_to_plane: refine point-to-plane (normals of the live cloud), else point-to-point.
         min_fitness: hypotheses whose inlier fraction is below this fraction of the best one's
             are not considered; among the rest the lowest inlier RMSE wins.
+        prefer_yaw: for symmetric objects (a box fits itself turned by π, a bowl at any yaw):
+            among hypotheses within ``symmetry_tolerance`` (a fraction) of the lowest RMSE, take
+            the one whose yaw is nearest ``prefer_yaw`` (rad) — objects rest near the demo's
+            orientation. ``None``: the lowest RMSE, always.
 
     Raises:
         ValueError: a cloud with fewer than :data:`MIN_POINTS` voxels (the object is out of
@@ -196,12 +201,24 @@ def estimate_pose(demo_cloud: np.ndarray, live_cloud: np.ndarray, *, dof: int = 
         T, rmse, fitness = icp(coarse_src, coarse_dst, init, dof=dof, iterations=coarse_iterations,
                                max_correspondence=2 * max_correspondence, tree=coarse_tree)
         coarse.append(PoseEstimate(T, rmse, fitness, float(yaw)))
+    ranked = _pick(coarse, min_fitness)
+    if prefer_yaw is not None:  # the preferred symmetric twin is refined too, whatever its rank
+        first = _prefer(ranked, prefer_yaw, symmetry_tolerance)
+        ranked = [first] + [c for c in ranked if c is not first]
     results = []
-    for c in _pick(coarse, min_fitness)[:refine]:
+    for c in ranked[:refine]:
         T, rmse, fitness = icp(src, dst, c.T, dof=dof, iterations=iterations, max_correspondence=max_correspondence,
                                tree=tree, target_normals=dst_normals)
         results.append(PoseEstimate(T, rmse, fitness, c.yaw_init))
-    return _pick(results, min_fitness)[0]
+    ranked = _pick(results, min_fitness)
+    return ranked[0] if prefer_yaw is None else _prefer(ranked, prefer_yaw, symmetry_tolerance)
+
+
+def _prefer(ranked: list[PoseEstimate], yaw: float, tolerance: float) -> PoseEstimate:
+    """Among ``ranked`` (lowest RMSE first), those within ``tolerance`` of the best RMSE; the one nearest ``yaw``."""
+    near = [e for e in ranked if e.rmse <= ranked[0].rmse * (1 + tolerance)]
+    gap = lambda e: abs((np.arctan2(e.T[1, 0], e.T[0, 0]) - yaw + np.pi) % (2 * np.pi) - np.pi)  # noqa: E731
+    return min(near, key=gap)
 
 
 def _pick(estimates: list[PoseEstimate], min_fitness: float) -> list[PoseEstimate]:
