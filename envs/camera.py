@@ -15,10 +15,13 @@ both hand it a depth image, ``K`` and ``T_world_cam``.
 from __future__ import annotations
 
 import atexit
+import functools
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
+from .zoo_arm import _close_renderer
 
 __all__ = ["MujocoRGBDCamera", "RGBDFrame", "camera_intrinsics", "camera_pose", "depth_to_points"]
 
@@ -110,7 +113,8 @@ class MujocoRGBDCamera:
         self.width, self.height = width, height
         self.K = camera_intrinsics(model, self.camera, width, height)
         self._renderer = mujoco.Renderer(model, height, width)
-        atexit.register(self._renderer.close)
+        self._at_exit = functools.partial(_close_renderer, self._renderer)  # one per camera, to unregister
+        atexit.register(self._at_exit)
 
     def render(self, data: mujoco.MjData) -> RGBDFrame:
         """Render ``data`` (kinematics must be current: ``mj_forward`` or ``mj_kinematics``)."""
@@ -129,7 +133,7 @@ class MujocoRGBDCamera:
     def close(self) -> None:
         """Free the GL context and drop the renderer (and with it the model it holds)."""
         if self._renderer is not None:
-            atexit.unregister(self._renderer.close)  # else atexit keeps the renderer and its model alive
+            atexit.unregister(self._at_exit)  # else atexit keeps the renderer and its model alive
             self._renderer.close()
             self._renderer = None
 

@@ -47,6 +47,7 @@ seeds from 1000 on (held-out instances of the same classes), as MT3 evaluates.
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,9 +62,9 @@ from torchrl.data import Binary, Unbounded
 
 from .base import EnvOptionError, RobozooEnv
 from .camera import MujocoRGBDCamera
-from .objects import OBJECT_CLASSES, add_object, make_object, object_geoms
+from .objects import add_object, make_object, object_geoms
 
-__all__ = ["TabletopEnv", "TabletopTask", "task_family", "action_towards", "pose_yaw", "topdown_pose", "SKILL_OBJECTS",
+__all__ = ["TabletopEnv", "TabletopTask", "task_family", "spread_tasks", "action_towards", "pose_yaw", "topdown_pose", "SKILL_OBJECTS",
            "DIRECTIONS", "POS_SCALE", "YAW_SCALE", "R_DOWN"]
 
 #: skill -> the (manipulated class, receptacle class or None) pairs of the family.
@@ -216,6 +217,16 @@ def task_family(instances: int = 8, split: str = "seen") -> list[TabletopTask]:
                     other_seed = next(s for s in range(seed, seed + 10_000) if _fits(inst, make_object(other, s)))
                     tasks.append(TabletopTask(skill, obj, seed, other, other_seed))
     return tasks
+
+
+def spread_tasks(n: int, split: str = "seen") -> list[TabletopTask]:
+    """``n`` tasks, round-robin over the skills (then objects, instances), so any ``n`` covers every skill."""
+    family = task_family(max(1, math.ceil(n / 15)), split)
+    by_skill: dict[str, list[TabletopTask]] = {}
+    for t in family:
+        by_skill.setdefault(t.skill, []).append(t)
+    order = [t for group in itertools.zip_longest(*by_skill.values()) for t in group if t is not None]
+    return order[:n]
 
 
 def _robosuite_assets() -> Path:

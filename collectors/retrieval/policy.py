@@ -35,8 +35,8 @@ from .encoder import PointNetEncoder, distance_histogram, prepare_cloud, retriev
 from .language import TEMPLATES, candidates, parse_task
 from .pose import MIN_POINTS, estimate_pose, transfer_pose, voxel_downsample
 
-__all__ = ["MT3Policy", "MonoBCPolicy", "BCAlignment", "BCInteraction", "CloudEncoder", "task_features",
-           "train_bc_heads"]
+__all__ = ["MT3Policy", "MonoBCPolicy", "BCAlignment", "BCInteraction", "CloudEncoder", "make_policy",
+           "task_features", "train_bc_heads"]
 
 _CLASSES = ("box", "mug", "bowl", "peg", "hole", "drawer")
 
@@ -327,3 +327,18 @@ class MonoBCPolicy(nn.Module):
         with torch.no_grad():
             a = self.net(x)[0].clamp(-1, 1)
         return td.set("action", a)
+
+
+def make_policy(method: str, library: Sequence[MT3Demo], *, encoder: str = "pointnet", encoder_steps: int = 1500,
+                bc_steps: int = 3000, seed: int = 0):
+    """The policy of ``method`` (``ret-ret``, ``ret-bc``, ``bc-ret``, ``bc-bc``, ``mono-bc``), its encoder and
+    BC heads trained on ``library``."""
+    if method not in ("ret-ret", "ret-bc", "bc-ret", "bc-bc", "mono-bc"):
+        raise ValueError(f"make_policy: unknown method {method!r}; the methods are ret-ret, ret-bc, bc-ret, bc-bc, mono-bc")
+    enc = CloudEncoder(encoder, [d.cloud for d in library], steps=encoder_steps, seed=seed)
+    if method == "mono-bc":
+        return MonoBCPolicy.fit(library, enc, steps=bc_steps, seed=seed)
+    alignment, interaction = method.split("-")
+    heads = train_bc_heads(library, enc, steps=bc_steps, seed=seed,
+                           which=[n for n, v in (("alignment", alignment), ("interaction", interaction)) if v == "bc"])
+    return MT3Policy(library, enc, alignment=alignment, interaction=interaction, heads=heads)
