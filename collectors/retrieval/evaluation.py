@@ -3,8 +3,8 @@
 Failed episodes are put in MT3's categories, checked in this order: **wrong retrieval** (seen
 split: the retrieved demo is not the task's own), **pose error** (the estimated Δ is > 10 mm
 or > 10° from the simulator's truth at the object's origin, modulo the object's symmetry),
-**alignment failure** (the hand ended the alignment phase > 15 mm from the bottleneck it was
-sent to), **interaction failure** (the rest).
+**alignment failure** (the hand came no closer than 15 mm to the bottleneck it was sent to,
+over the alignment's last step and the 5 after it: the arm lags its command by ~3 cm while moving), **interaction failure** (the rest).
 """
 
 from __future__ import annotations
@@ -42,13 +42,14 @@ def run_episode(env, policy, task: TabletopTask, demo_poses: dict) -> dict:
     policy.task = task.name
     td = env.reset()
     live = td["object_poses"][1 if task.held else 0].double().numpy()
-    aligned_error = None
+    aligned_error = None  # the closest the hand comes to the bottleneck from the end of alignment on (5 steps)
     for _ in range(env.max_steps):
         td = env.step(policy(td))
         nxt = td["next"]
-        if isinstance(policy, MT3Policy) and aligned_error is None and policy._k == policy._align_len:
-            aligned_error = 1000 * float(np.linalg.norm(nxt["eef_pose"][0, :3, 3].double().numpy()
-                                                        - policy.info["bottleneck"][:3, 3]))
+        if isinstance(policy, MT3Policy) and 0 <= policy._k - policy._align_len < 6:
+            gap = 1000 * float(np.linalg.norm(nxt["eef_pose"][0, :3, 3].double().numpy()
+                                              - policy.info["bottleneck"][:3, 3]))
+            aligned_error = gap if aligned_error is None else min(aligned_error, gap)
         if nxt["done"].item():
             break
         td = nxt
