@@ -107,22 +107,30 @@ class MimicGenPolicy(TensorDictModuleBase):
         return int(nearest[self.rng.integers(len(nearest))])
 
     # -- 2. re-targeting -----------------------------------------------------------------
-    def _segment(self, j: int, i: int, obj_now: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Source ``j``'s subtask ``i``: re-targeted commanded poses ``[L, 4, 4]`` and gripper commands."""
+    def _segment(self, j: int, i: int, obj_now: np.ndarray | None,
+                 delta: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Source ``j``'s subtask ``i``: re-targeted commanded poses ``[L, 4, 4]`` and gripper commands
+        (``delta``: a given world transform instead of the object's, as a coordinated pair shares)."""
         src, (start, end), arm = self.sources[j], self.bounds[j][i], self.spec.arm
         poses = src.target_pose[start:end, arm]
-        if obj_now is not None:  # T'_t = T_obj,now · T_obj,src[start]⁻¹ · T_src,t
+        if delta is not None:
+            poses = delta @ poses
+        elif obj_now is not None:  # T'_t = T_obj,now · T_obj,src[start]⁻¹ · T_src,t
             poses = transform_poses(poses, src.object_poses[start, self.object_index[i]], obj_now)
         return poses, src.gripper_action[start:end, arm]
 
-    def _plan(self, eef: np.ndarray, objects: np.ndarray) -> None:
-        """Queue subtask ``self.subtask``: bridge + re-targeted segment."""
+    def _plan(self, eef: np.ndarray, objects: np.ndarray, src: int | None = None,
+              delta: np.ndarray | None = None) -> None:
+        """Queue subtask ``self.subtask``: bridge + re-targeted segment (``src``/``delta`` forced by a
+        multi-arm coordination, :mod:`.multiarm`)."""
         i, sub = self.subtask, self.spec.subtasks[self.subtask]
         obj_now = None if self.object_index[i] is None else objects[self.object_index[i]]
-        if self.src is None or self.spec.select_src_per_subtask:
+        if src is not None:
+            self.src = src
+        elif self.src is None or self.spec.select_src_per_subtask:
             self.src = self.select(i, eef, obj_now)
         self.src_demo_inds.append(self.src)
-        poses, grip = self._segment(self.src, i, obj_now)
+        poses, grip = self._segment(self.src, i, obj_now, delta)
         # 3. bridge: from the last commanded pose (or the current eef) to the segment's first
         start = self.last_target if self.spec.interpolate_from_last_target and self.last_target is not None else eef
         bridge = interpolate_poses(start, poses[0], sub.num_interpolation_steps)
