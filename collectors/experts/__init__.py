@@ -64,6 +64,12 @@ def _tabletop(env):
     return TabletopExpert(env.task)  # the task fixes the instance's dimensions
 
 
+def _two_arm_lift(env):
+    from .two_arm import make_two_arm_lift_expert
+
+    return make_two_arm_lift_expert(env)  # reads the handles' place on the pot from env once
+
+
 #: spec -> factory(env) -> expert module.
 EXPERTS: dict[str, Callable] = {
     "zoo:reach-2dof": _zoo,
@@ -78,6 +84,7 @@ EXPERTS: dict[str, Callable] = {
     "robosuite:Stack": _stack,
     "robosuite:PickPlaceCan": _pick_place_can,
     "robosuite:NutAssemblySquare": _square_nut,
+    "robosuite:TwoArmLift": _two_arm_lift,
 }
 
 

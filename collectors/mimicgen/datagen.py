@@ -25,6 +25,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from .generate import Attempt, MimicGenPolicy, generate_attempt, rollout
+from .multiarm import MultiArmPolicy, MultiArmSpec
 from .source import add_target_poses, load_sources
 from .spec import TaskSpec
 
@@ -82,9 +83,19 @@ def _worker_setup(job: dict) -> dict:
 
         env = make_env(job["env"], **job["env_kwargs"])
         frames = env.controller_frames()
-        sources, _ = load_sources(job["sources"], job["spec"], frames=frames)
+        sources = _load(job["sources"], job["spec"], frames)
         _WORKER.update(key=key, env=env, frames=frames, sources=sources)
     return _WORKER
+
+
+def _load(path, spec, frames=None) -> list:
+    """The sources for ``spec``: a list of demos, or for a :class:`~.multiarm.MultiArmSpec` one list per arm
+    (the same demos, cut at that arm's subtask ends)."""
+    if isinstance(spec, MultiArmSpec):
+        first, meta = load_sources(path, spec.arm_specs[0], frames=frames)
+        spec.check(meta.get("object_names") or [], meta.get("subtask_names") or [], len(meta.get("arm_names") or []))
+        return [first] + [load_sources(path, s, frames=frames)[0] for s in spec.arm_specs[1:]]
+    return load_sources(path, spec, frames=frames)[0]
 
 
 def _run_chunk(job: dict, chunk: int, n: int) -> list[tuple]:
@@ -98,12 +109,14 @@ def _run_chunk(job: dict, chunk: int, n: int) -> list[tuple]:
     out = []
     if job["method"] == "demo_noise":
         for _ in range(n):
-            j = int(rng.integers(len(sources)))
-            a = demo_noise_attempt(env, sources[j], frames, rng, job["noise"])
+            demos = sources[0] if isinstance(spec, MultiArmSpec) else sources  # any arm's view has the actions
+            j = int(rng.integers(len(demos)))
+            a = demo_noise_attempt(env, demos[j], frames, rng, job["noise"])
             a.src_demo_inds = [j]
             out.append((a.episode, a.success, a.src_demo_inds, a.seconds))
         return out
-    policy = MimicGenPolicy(sources, spec, env.object_names, frames, env.action_spec.shape[-1], rng)
+    kind = MultiArmPolicy if isinstance(spec, MultiArmSpec) else MimicGenPolicy
+    policy = kind(sources, spec, env.object_names, frames, env.action_spec.shape[-1], rng)
     for _ in range(n):
         a = generate_attempt(env, policy, frames)
         out.append((a.episode, a.success, a.src_demo_inds, a.seconds))
@@ -211,7 +224,7 @@ def generate(
         sources: an HDF5 file of source demos with datagen info.
         num_demos: successes wanted (``guarantee``) or attempts made (not ``guarantee``).
         out: folder for ``demo.hdf5``, ``demo_failed.hdf5`` and ``stats.json``.
-        spec: the task spec (:func:`~.spec.task_spec`).
+        spec: the task spec (:func:`~.spec.task_spec`), or a :class:`~.multiarm.MultiArmSpec`.
         env_kwargs: options of ``make_env(spec.env, ...)`` (default: the sources' ``env_kwargs``).
         workers: worker processes (0: run in this process).
         backend: ``"process"`` or ``"ray"``.
@@ -238,7 +251,7 @@ def generate(
     if method not in ("mimicgen", "demo_noise"):
         raise ValueError(f"method must be 'mimicgen' or 'demo_noise', got {method!r}")
     _, meta = read_demos(sources)  # read once here: a bad file fails before any worker starts
-    load_sources(sources, spec)  # the same checks the workers make (datagen info, signals, names)
+    _load(sources, spec)  # the same checks the workers make (datagen info, signals, names)
     env_kwargs = dict(env_kwargs if env_kwargs is not None else (meta.get("env_args") or {}).get("env_kwargs") or {})
     job = dict(sources=str(sources), env=spec.env, env_kwargs=env_kwargs, spec=spec, seed=seed, method=method,
                noise=noise, die_on_chunks=tuple(die_on_chunks))

@@ -38,7 +38,8 @@ from .poses import action_from_target
 from .source import SourceDemo
 from .spec import Subtask, TaskSpec
 
-__all__ = ["Coordination", "Ordering", "MultiArmSpec", "Scheduler", "MultiArmPolicy", "simulate_schedule"]
+__all__ = ["Coordination", "Ordering", "MultiArmSpec", "Scheduler", "MultiArmPolicy", "simulate_schedule",
+           "MULTI_ARM_TASKS", "multi_arm_spec"]
 
 Ref = tuple[int, int]  # (arm, subtask)
 
@@ -331,3 +332,35 @@ class MultiArmPolicy(TensorDictModuleBase):
         self.t += 1
         return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
 
+
+
+def _nn(**kw) -> dict:
+    return dict(selection="nearest_neighbor_object", nn_k=3, **kw)
+
+
+#: Built-in multi-arm specs (DexMimicGen's), for the tasks robozoo has scripted source experts for.
+MULTI_ARM_TASKS: dict[str, MultiArmSpec] = {
+    # each arm grasps its handle on its own (parallel), then both lift the pot with one transform
+    "TwoArmLift": MultiArmSpec(
+        "robosuite:TwoArmLift",
+        ((Subtask("pot", "arm0_grasp_handle0", (5, 10), **_nn()), Subtask("pot")),
+         (Subtask("pot", "arm1_grasp_handle1", (5, 10), **_nn()), Subtask("pot"))),
+        coordination=(Coordination((0, 1), (1, 1), "transform"),),
+    ),
+}
+
+
+def multi_arm_spec(task: str | MultiArmSpec, *, mode: str | None = None, ordering: bool = True,
+                   **overrides) -> MultiArmSpec:
+    """A built-in spec by name, with every coordination's ``mode`` replaced (an ablation), the
+    orderings dropped (``ordering=False``, the other ablation) and ``overrides`` applied to every subtask."""
+    if isinstance(task, MultiArmSpec):
+        spec = task
+    else:
+        name = task.split(":", 1)[-1]
+        if name not in MULTI_ARM_TASKS:
+            raise KeyError(f"no multi-arm spec for {task!r}: built-in specs exist for {sorted(MULTI_ARM_TASKS)}")
+        spec = MULTI_ARM_TASKS[name]
+    arms = tuple(tuple(dataclasses.replace(s, **overrides) for s in subs) for subs in spec.arms) if overrides else spec.arms
+    coordination = tuple(dataclasses.replace(c, mode=mode) for c in spec.coordination) if mode else spec.coordination
+    return dataclasses.replace(spec, arms=arms, coordination=coordination, ordering=spec.ordering if ordering else ())

@@ -1,0 +1,94 @@
+"""DexMimicGen (Jiang et al., ICRA 2025): multi-arm MimicGen — a few two-arm source demos -> many.
+
+1. sources: ``--sources N`` successful scripted demos of a two-arm task (per-arm poses, gripper
+   commands and subtask signals) written to ``DIR/sources.hdf5``, or ``--sources PATH``;
+2. generate ``--generate`` demos under the task's multi-arm spec (parallel subtasks,
+   coordination, ordering) on ``--workers`` processes (or ``--backend ray``): ``DIR/demo.hdf5``,
+   ``DIR/demo_failed.hdf5``, ``DIR/stats.json``;
+3. print the generation rate. ``--coordination replay|transform|translate`` and
+   ``--no-ordering`` are the paper's ablations; ``--method demo_noise`` its baseline.
+
+    python recipes/dexmimicgen.py --task TwoArmLift --sources 10 --generate 100
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Literal
+
+from robozoo.collectors import make_expert
+from robozoo.collectors.mimicgen import collect_sources, generate, multi_arm_spec
+from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
+from robozoo.envs import make_env
+from robozoo.replay import write_demos
+
+
+@dataclasses.dataclass(frozen=True)
+class Config(RunConfig):
+    """Generate two-arm demos with DexMimicGen from a few scripted source demos."""
+
+    task: str = "TwoArmLift"
+    """robosuite two-arm task with a built-in multi-arm spec"""
+    sources: str = "10"
+    """source demos: a number of scripted demos to record, or a path to an HDF5 file with datagen info"""
+    generate: int = 100
+    """generated demos to keep (successes)"""
+    method: Literal["mimicgen", "demo_noise"] = "mimicgen"
+    """mimicgen (DexMimicGen's generator), or demo_noise (the baseline)"""
+    coordination: Literal["default", "transform", "translate", "replay"] = "default"
+    """every coordination's transform (default: the task spec's)"""
+    ordering: bool = True
+    """keep the ordering constraints (--no-ordering: the ablation)"""
+    workers: int = 2
+    """worker processes (0: this process)"""
+    backend: Literal["process", "ray"] = "process"
+    """worker processes, or Ray tasks"""
+    max_attempts: int | None = None
+    """give up after this many attempts (default 20 x --generate)"""
+    horizon: int = 300
+    """env steps per attempt at most"""
+    out: str = "runs/dexmimicgen"
+
+
+#: What --smoke changes: 2 sources, a few attempts in this process.
+SMOKE = dict(sources="2", generate=1, workers=0, max_attempts=3)
+
+
+def main(cfg: Config) -> dict:
+    cfg = apply_smoke(cfg, SMOKE)
+    seed_everything(cfg.seed)
+    out = Path(cfg.out)
+    spec = multi_arm_spec(cfg.task, mode=None if cfg.coordination == "default" else cfg.coordination,
+                          ordering=cfg.ordering)
+    run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
+    if cfg.sources.isdigit():
+        env = make_env(spec.env, horizon=cfg.horizon)
+        env.set_seed(cfg.seed)
+        spec.check(env.object_names, env.subtask_names, len(env.arm_names))  # before any step
+        path = write_demos(out / "sources.hdf5", collect_sources(env, make_expert(env), int(cfg.sources)),
+                           env.dataset_meta())
+        print(f"recorded {cfg.sources} source demos of {spec.env} to {path}")
+    else:
+        path = Path(cfg.sources)
+    seen = [0]
+
+    def progress(stats):
+        run.advance(min(stats["successes"], cfg.generate) - seen[0])
+        seen[0] = min(stats["successes"], cfg.generate)
+        run.log({"train/generation_rate": stats["generation_rate"], "train/attempts": stats["attempts"]}, seen[0])
+
+    stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
+                     backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
+                     progress=progress, guarantee=not cfg.smoke)
+    summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
+    run.finish(summary)
+    print(f"{cfg.method} on {spec.env}: {stats['successes']} successes in {stats['attempts']} attempts "
+          f"(generation rate {stats['generation_rate']:.1%}), {stats['wall_s']:.0f} s, "
+          f"{stats['env_steps_per_s']:.0f} env steps/s on {cfg.workers} worker(s); wrote {out / 'demo.hdf5'}")
+    return summary
+
+
+if __name__ == "__main__":
+    main(parse_config(Config, sys.argv[1:]))
