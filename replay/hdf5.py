@@ -10,7 +10,8 @@ MimicGen read robozoo's files, and robozoo reads theirs::
         actions (T, A)   rewards (T,)   dones (T,) uint8   states (T, S)
         terminated, truncated, success (T,) uint8          (the ``next/`` flags)
         datagen_info/{eef_pose, object_poses/<name>, subtask_term_signals/<name>,
-                      gripper_action, target_pose}
+                      gripper_action, target_pose}   (several arms: eef_pose/<arm>,
+                      target_pose/<arm>, gripper_action/<arm>, as Isaac Lab Mimic writes them)
         extras/<key path>      every other key of the episode (root ``success``,
                                ``gripper``, ``next/eef_pose``, ...), stored as is
     mask/<filter key>          optional robomimic filter keys (lists of demo names)
@@ -189,8 +190,10 @@ def _write_demo(g: h5py.Group, ep: TensorDictBase, meta: dict, compress: bool, p
     T = ep.batch_size[0]
     g.attrs["num_samples"] = T
     g.attrs["language"] = str(meta.get("language", ""))
+    arms = list(meta.get("arm_names") or [])
     names = {("object_poses",): list(meta.get("object_names") or []),
-             ("subtask_signals",): list(meta.get("subtask_names") or [])}
+             ("subtask_signals",): list(meta.get("subtask_names") or []),
+             ("eef_pose",): arms, ("target_pose",): arms}
     schema = []
 
     def put(where: str, arr: np.ndarray) -> None:
@@ -221,9 +224,9 @@ def _write_demo(g: h5py.Group, ep: TensorDictBase, meta: dict, compress: bool, p
                 raise _err(path, f"expected one value per step, got shape {list(t.shape)}", key=_name(key),
                            fix="rewards and done flags are [T, 1]")
             put(where, arr.reshape(T).astype(np.uint8) if codec == "flag" else arr.reshape(T))
-        elif codec == "eef":
-            put(where, arr[:, 0] if arr.ndim == 4 and arr.shape[1] == 1 else arr)  # one arm: MimicGen's (T, 4, 4)
-        elif codec == "split":
+        elif codec == "eef" and arr.ndim == 4 and arr.shape[1] == 1:
+            put(where, arr[:, 0])  # one arm: MimicGen's (T, 4, 4)
+        elif codec in ("split", "eef"):  # several arms: one dataset per arm, <key>/<arm>, as Isaac Lab Mimic
             n = arr.shape[1] if arr.ndim >= 2 else 0
             labels = names[key] or [f"{key[0]}_{j}" for j in range(n)]
             if len(labels) != n or len(set(labels)) != n:
@@ -237,7 +240,12 @@ def _write_demo(g: h5py.Group, ep: TensorDictBase, meta: dict, compress: bool, p
             put(where, arr)
         schema.append(entry)
     g.require_group("datagen_info")
-    put("datagen_info/gripper_action", _gripper_action(ep, meta, path))
+    grip = _gripper_action(ep, meta, path)
+    if len(arms) > 1 and grip.shape[1] % len(arms) == 0 and grip.shape[1]:  # per arm, as the poses
+        for arm, part in zip(arms, np.split(grip, len(arms), axis=1)):
+            put(f"datagen_info/gripper_action/{arm}", part)
+    else:
+        put("datagen_info/gripper_action", grip)
     g.attrs["robozoo_keys"] = json.dumps(schema)
 
 
@@ -474,7 +482,7 @@ def _read_robozoo(demo: _Demo, obs_keys: Sequence[str] | None) -> TensorDict:
     T, td = demo.T, TensorDict({}, batch_size=[demo.T])
     for e in schema:
         codec, where = e["codec"], e["path"]
-        if codec == "split":
+        if codec == "split" or (codec == "eef" and "names" in e):
             parts = [demo.array(f"{where}/{n}") for n in e["names"]]
             arr = np.stack(parts, axis=1) if parts else np.zeros((T, 0, *e["shape"][1:]))
         else:
@@ -580,7 +588,12 @@ class _RobomimicLayout:
         T, dg = demo.T, "datagen_info"
         for key in ("eef_pose", "target_pose"):
             if demo.has(f"{dg}/{key}"):
-                pose = demo.array(f"{dg}/{key}").astype(np.float32)
+                if isinstance(demo.g[f"{dg}/{key}"], h5py.Group):  # per-arm groups (Isaac Lab Mimic's layout)
+                    arms = demo.keys(f"{dg}/{key}")
+                    self.names.setdefault("arm_names", arms)
+                    pose = np.stack([demo.array(f"{dg}/{key}/{a}") for a in arms], axis=1).astype(np.float32)
+                else:
+                    pose = demo.array(f"{dg}/{key}").astype(np.float32)
                 ep[key] = pose[:, None] if pose.ndim == 3 else pose
         signals = []
         for field, key in (("object_poses", "object_names"), ("subtask_term_signals", "subtask_names")):

@@ -44,3 +44,51 @@ def test_bad_constraints_are_refused_before_any_step():
         _spec().check(["a", "b"], ["s0"], n_arms=1)
     _spec(coordination=(Coordination((0, 1), (1, 1)),), ordering=(Ordering((0, 0), (1, 1)),)).check(
         ["a", "b"], ["s0"], n_arms=2)  # a valid spec passes
+
+
+def _two_arm_episode(T=4):
+    import torch
+    from tensordict import TensorDict
+
+    eef = torch.eye(4).repeat(T, 2, 1, 1)
+    eef[:, 1, 0, 3] = torch.arange(T, dtype=torch.float32)  # the second arm moves along x
+    return TensorDict({"observation": torch.zeros(T, 3), "action": torch.ones(T, 14), "eef_pose": eef,
+                       "target_pose": eef + 0.5, "gripper": torch.zeros(T, 2, 2),
+                       "next": {"observation": torch.ones(T, 3), "reward": torch.zeros(T, 1),
+                                "done": torch.tensor([[False]] * (T - 1) + [[True]])}}, [T])
+
+
+def test_per_arm_datagen_info_round_trips_and_reads_without_robozoo_keys(tmp_path):
+    import h5py
+    import torch
+
+    from robozoo.replay import read_demos, write_demos
+
+    ep = _two_arm_episode()
+    path = write_demos(tmp_path / "two_arm.hdf5", [ep], {"env_args": {}, "arm_names": ["robot0_right", "robot1_right"]})
+    with h5py.File(path, "r") as f:
+        g = f["data/demo_0/datagen_info"]
+        assert sorted(g["eef_pose"]) == sorted(g["target_pose"]) == sorted(g["gripper_action"]) == [
+            "robot0_right", "robot1_right"]
+        assert g["eef_pose/robot1_right"].shape == (4, 4, 4) and g["gripper_action/robot0_right"].shape == (4, 1)
+    with h5py.File(path, "a") as f:
+        del f["data/demo_0"].attrs["robozoo_keys"]  # as a file written by another tool
+    episodes, meta = read_demos(path, obs_keys=[])
+    back = episodes[0]
+    assert torch.equal(back["eef_pose"], ep["eef_pose"]) and torch.equal(back["target_pose"], ep["target_pose"])
+    assert meta["arm_names"] == ["robot0_right", "robot1_right"]
+
+
+def test_per_arm_frames_turn_a_world_delta_into_opposite_actions_for_opposed_arms():
+    import numpy as np
+
+    from robozoo.collectors.mimicgen.poses import ControllerFrame, action_from_target
+
+    # TwoArmLift's opposed Pandas: bases turned by +90 and -90 degrees about z (robosuite 1.5 base-frame deltas)
+    arm0 = ControllerFrame(((0, -1, 0), (1, 0, 0), (0, 0, 1)))
+    arm1 = ControllerFrame(((0, 1, 0), (-1, 0, 0), (0, 0, 1)))
+    eef, target = np.eye(4), np.eye(4)
+    target[0, 3] = 0.05  # one step of +x in the world
+    a0, a1 = action_from_target(eef, target, arm0), action_from_target(eef, target, arm1)
+    np.testing.assert_allclose(a0[:3], [0, -1, 0], atol=1e-12)
+    np.testing.assert_allclose(a1[:3], [0, 1, 0], atol=1e-12)

@@ -108,14 +108,17 @@ def test_on_disk_layout_is_robomimic_and_mimicgen(tmp_path):
         assert d["actions"].shape == (5, 8) and d["rewards"].shape == (5,) and d["states"].dtype == np.float64
         assert d["dones"].dtype == np.uint8 and d["dones"][()].tolist() == [0, 0, 0, 0, 1]
         dg = d["datagen_info"]
-        assert dg["eef_pose"].shape == (5, 2, 4, 4)
+        arms = META["arm_names"]  # two arms: one dataset per arm (Isaac Lab Mimic's layout, issue 15)
+        assert sorted(dg["eef_pose"].keys()) == sorted(arms) and dg[f"eef_pose/{arms[1]}"].shape == (5, 4, 4)
+        np.testing.assert_array_equal(dg[f"eef_pose/{arms[1]}"][()], episodes[0]["eef_pose"][:, 1].numpy())
         # no commanded pose in the episode: none is made up (the achieved pose is not MimicGen's target)
         assert "target_pose" not in dg
         assert sorted(dg["object_poses"].keys()) == ["bin", "cube", "lid"]
         np.testing.assert_array_equal(dg["object_poses/bin"][()], episodes[0]["object_poses"][:, 1].numpy())
         assert dg["subtask_term_signals/grasp"].dtype.kind == "i"
         # robosuite convention with grippers: the last action dim of each arm's block
-        np.testing.assert_array_equal(dg["gripper_action"][()], episodes[0]["action"][:, [3, 7]].numpy())
+        for j, arm in enumerate(arms):
+            np.testing.assert_array_equal(dg[f"gripper_action/{arm}"][()], episodes[0]["action"][:, [3 + 4 * j]].numpy())
 
 
 def test_gripper_action_dims_and_one_arm(tmp_path):
