@@ -12,7 +12,7 @@ from torchrl.envs import EnvBase
 
 from .rollout import run_episodes
 
-__all__ = ["evaluate"]
+__all__ = ["write_demo_video", "evaluate"]
 
 
 def evaluate(
@@ -75,3 +75,20 @@ def evaluate(
         imageio.mimwrite(video_path, frames, fps=fps, macro_block_size=1)
         out["video"] = str(video_path)
     return out
+
+
+def write_demo_video(env: EnvBase, episode: TensorDictBase, path: str | Path, *, fps: int = 20) -> Path:
+    """An MP4 of a recorded episode (batch ``[T]`` with ``state``), re-rendered by resetting ``env``
+    to each step's state (``env.reset_to``) and rendering its frame: how a person checks a generated demo."""
+    import imageio.v2 as imageio
+
+    if "state" not in episode.keys():
+        raise ValueError("write_demo_video: the episode has no 'state' to re-render from")
+    frames = []
+    for state in episode.get("state"):
+        env.reset_to(state)
+        frames.append(env.render_frame())
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)
+    return path

@@ -18,11 +18,11 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from robozoo.collectors import make_expert
+from robozoo.collectors import make_expert, write_demo_video
 from robozoo.collectors.mimicgen import collect_sources, generate, multi_arm_spec
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
-from robozoo.replay import write_demos
+from robozoo.replay import read_demos, write_demos
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,11 +49,13 @@ class Config(RunConfig):
     """give up after this many attempts (default 20 x --generate)"""
     horizon: int = 300
     """env steps per attempt at most"""
+    video: bool = True
+    """write DIR/demo_0.mp4: the first generated demo, re-rendered"""
     out: str = "runs/dexmimicgen"
 
 
 #: What --smoke changes: 2 sources, a few attempts in this process.
-SMOKE = dict(sources="2", generate=1, workers=0, max_attempts=3)
+SMOKE = dict(sources="2", generate=1, workers=0, max_attempts=3, video=False)
 
 
 def main(cfg: Config) -> dict:
@@ -83,6 +85,9 @@ def main(cfg: Config) -> dict:
                      backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
                      progress=progress, guarantee=not cfg.smoke)
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
+    if cfg.video and stats["successes"]:  # one generated demo, re-rendered from its states
+        episode = read_demos(out / "demo.hdf5", demos=["demo_0"])[0][0]
+        summary["video"] = str(write_demo_video(make_env(spec.env, horizon=cfg.horizon), episode, out / "demo_0.mp4"))
     run.finish(summary)
     print(f"{cfg.method} on {spec.env}: {stats['successes']} successes in {stats['attempts']} attempts "
           f"(generation rate {stats['generation_rate']:.1%}), {stats['wall_s']:.0f} s, "
