@@ -2,7 +2,8 @@
 
 Failed episodes are put in MT3's categories, checked in this order: **wrong retrieval** (seen
 split: the retrieved demo is not the task's own), **pose error** (the estimated Δ is > 10 mm
-or > 10° from the simulator's truth at the object's origin, modulo the object's symmetry),
+or > 10° from the simulator's truth at the object's origin, modulo the object's symmetry; with
+BC alignment, the predicted bottleneck against the retrieved demo's carried by the true Δ),
 **alignment failure** (the hand came no closer than 15 mm to the bottleneck it was sent to,
 over the alignment's last step and the 5 after it: the arm lags its command by ~3 cm while moving), **interaction failure** (the rest).
 """
@@ -57,7 +58,13 @@ def run_episode(env, policy, task: TabletopTask, demo_poses: dict) -> dict:
     if isinstance(policy, MT3Policy):
         info = policy.info
         out.update(demo_task_id=info["demo_task_id"], seconds=info["seconds"])
-        if "delta" in info:
+        if policy.alignment == "bc":  # the predicted bottleneck against the retrieved demo's, carried by the truth
+            true = live @ np.linalg.inv(demo_poses[info["demo"]]) @ policy.library[info["demo"]].bottleneck
+            used = info["bottleneck"]
+            yaw = np.arctan2(used[1, 0], used[0, 0]) - np.arctan2(true[1, 0], true[0, 0])
+            out["pose_error_mm"] = 1000 * float(np.linalg.norm(used[:3, 3] - true[:3, 3]))
+            out["pose_error_deg"] = float(np.degrees(abs((yaw + np.pi / 2) % np.pi - np.pi / 2)))  # gripper: mod pi
+        elif "delta" in info:
             out["pose_error_mm"], out["pose_error_deg"] = pose_error(task, info["delta"],
                                                                      demo_poses[info["demo"]], live)
     return out
