@@ -116,31 +116,37 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
     closer than ``max_correspondence`` (the inliers) and solves for the update on them:
     point-to-plane when ``target_normals`` are given (Chen & Medioni 1992: the pairs may slide
     along the surface, which partial views of the same object need), else point-to-point
-    (:func:`kabsch`). ``fitness`` is the inlier fraction of the source points.
+    (:func:`kabsch`). ``fitness`` is the inlier fraction of the source points. The best iterate
+    (most inliers, then lowest RMSE) is returned, the start included: on a thin object with few
+    points, an ill-conditioned point-to-plane step can jump away, and must not lose a good start.
     """
     tree = tree if tree is not None else cKDTree(target)
     T = np.eye(4) if init is None else np.array(init, dtype=np.float64)
     prev = np.inf
-    rmse, fitness = np.inf, 0.0
-    for _ in range(iterations):
-        moved = _apply(T, source)
-        dist, idx = tree.query(moved, distance_upper_bound=max_correspondence)
+    best = (-1.0, np.inf, T)
+
+    def score(T):
+        dist, idx = tree.query(_apply(T, source), distance_upper_bound=max_correspondence)
         inlier = np.isfinite(dist)
-        fitness = float(inlier.mean())
+        rmse = float(np.sqrt(np.mean(dist[inlier] ** 2))) if inlier.any() else np.inf
+        return float(inlier.mean()), rmse, dist, idx, inlier
+
+    for _ in range(iterations):
+        fitness, rmse, dist, idx, inlier = score(T)
+        if (fitness, -rmse) > (best[0], -best[1]):
+            best = (fitness, rmse, T)
         if inlier.sum() < 3:
-            return T, np.inf, fitness
-        rmse = float(np.sqrt(np.mean(dist[inlier] ** 2)))
-        p, j = moved[inlier], idx[inlier]
+            break
+        p, j = _apply(T, source)[inlier], idx[inlier]
         step = kabsch(p, target[j], dof) if target_normals is None else _point_to_plane(p, target[j], target_normals[j], dof)
         T = step @ T
         if abs(prev - rmse) < tolerance:
             break
         prev = rmse
-    dist, _ = tree.query(_apply(T, source), distance_upper_bound=max_correspondence)
-    inlier = np.isfinite(dist)
-    fitness = float(inlier.mean())
-    rmse = float(np.sqrt(np.mean(dist[inlier] ** 2))) if inlier.any() else np.inf
-    return T, rmse, fitness
+    fitness, rmse, *_ = score(T)
+    if (fitness, -rmse) > (best[0], -best[1]):
+        best = (fitness, rmse, T)
+    return best[2], best[1], best[0]
 
 
 @dataclass
