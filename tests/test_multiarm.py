@@ -92,3 +92,78 @@ def test_per_arm_frames_turn_a_world_delta_into_opposite_actions_for_opposed_arm
     a0, a1 = action_from_target(eef, target, arm0), action_from_target(eef, target, arm1)
     np.testing.assert_allclose(a0[:3], [0, -1, 0], atol=1e-12)
     np.testing.assert_allclose(a1[:3], [0, 1, 0], atol=1e-12)
+
+
+class _KinematicTwoArms:
+    """Two grip sites that go exactly where each arm's delta action sends them (base frames turned by
+    ±90°, as TwoArmLift's opposed arms), one static object: the policy's logic without a simulator."""
+
+    def __init__(self, frames, obj):
+        import numpy as np
+
+        from robozoo.collectors.mimicgen.poses import ControllerFrame
+
+        self.frames, self.obj = frames, obj
+        self.cf = [ControllerFrame.from_dict(f) for f in frames]
+        self.eef = np.stack([np.eye(4), np.eye(4)])
+
+    def td(self):
+        import torch
+        from tensordict import TensorDict
+
+        return TensorDict(eef_pose=torch.as_tensor(self.eef, dtype=torch.float32),
+                          object_poses=torch.as_tensor(self.obj[None], dtype=torch.float32))
+
+    def step(self, action):
+        import numpy as np
+
+        a = action.double().numpy()
+        for k, (f, cf) in enumerate(zip(self.frames, self.cf)):
+            p0, p1 = f["pose"]
+            self.eef[k, :3, 3] += cf.R @ a[p0:p0 + 3] * cf.pos_scale  # a_pos is R_b^T dp / s_pos
+
+
+def test_the_policy_runs_coordinated_segments_to_a_common_end_and_copies_grippers_bit_equal():
+    import numpy as np
+
+    from robozoo.collectors.mimicgen.multiarm import MultiArmPolicy
+    from robozoo.collectors.mimicgen.source import SourceDemo
+
+    frames = [dict(pose=[0, 6], gripper=[6, 7], base_rotation=[[0, -1, 0], [1, 0, 0], [0, 0, 1]], pos_scale=0.05,
+                   rot_scale=0.5),
+              dict(pose=[7, 13], gripper=[13, 14], base_rotation=[[0, 1, 0], [-1, 0, 0], [0, 0, 1]], pos_scale=0.05,
+                   rot_scale=0.5)]
+    T = 30
+    target = np.tile(np.eye(4), (T, 2, 1, 1))
+    target[:, 0, 0, 3] = np.linspace(0, 0.3, T)  # arm 0 moves along +x, arm 1 along +y, 1 cm a step
+    target[:, 1, 1, 3] = np.linspace(0, 0.3, T)
+    grip = np.stack([np.sin(np.arange(T))[:, None], np.cos(np.arange(T))[:, None]], 1)  # distinct values
+    src = SourceDemo("demo_0", target.copy(), target, np.tile(np.eye(4), (T, 1, 1, 1)), grip, np.zeros(1),
+                     np.zeros((T, 14)), np.zeros(2, int))
+    quiet = dict(action_noise=0.0, num_interpolation_steps=0)
+    arm0 = (Subtask("obj", "s0", **quiet), Subtask("obj", **quiet))
+    arm1 = (Subtask("obj", "s1", **quiet), Subtask("obj", **quiet))
+    spec = MultiArmSpec("fake", (arm0, arm1), coordination=(Coordination((0, 1), (1, 1), "replay"),))
+    views = []
+    for ends in ([10, T], [20, T]):  # arm 0's first subtask ends at 10, arm 1's at 20
+        views.append([SourceDemo(**{**src.__dict__, "ends": np.array(ends)})])
+    env = _KinematicTwoArms(frames, np.eye(4))
+    policy = MultiArmPolicy(views, spec, ["obj"], frames, 14, np.random.default_rng(0))
+    grips, steps = [], 0
+    while not policy.finished and steps < 100:
+        td = policy(env.td())
+        grips.append(td["action"][[6, 13]].double().numpy())
+        env.step(td["action"])
+        steps += 1
+    # arm 0 is ready at 10 and waits for arm 1 (ready at 20); the pair starts at 20, arm 0's 20-step lift
+    # first, arm 1's 10-step one padded by 10 holds: both end on step 40
+    assert steps == 40
+    grips = np.array(grips)
+    f32 = lambda x: np.asarray(x, dtype=np.float32)  # noqa: E731
+    np.testing.assert_array_equal(grips[:10, 0], f32(grip[:10, 0, 0]))  # copied from the source, bit for bit
+    np.testing.assert_array_equal(grips[10:20, 0], f32(grip[9, 0, 0]))  # holding while it waits
+    np.testing.assert_array_equal(grips[20:, 0], f32(grip[10:, 0, 0]))
+    np.testing.assert_array_equal(grips[:20, 1], f32(grip[:20, 1, 0]))
+    np.testing.assert_array_equal(grips[20:30, 1], f32(grip[19, 1, 0]))  # the padding holds
+    np.testing.assert_array_equal(grips[30:, 1], f32(grip[20:, 1, 0]))
+    np.testing.assert_allclose(env.eef[:, :3, 3], target[-1][:, :3, 3], atol=1e-6)  # per-arm frames: both arrive
