@@ -70,6 +70,12 @@ def _two_arm_lift(env):
     return make_two_arm_lift_expert(env)  # reads the handles' place on the pot from env once
 
 
+def _two_arm_handover(env):
+    from .two_arm import TwoArmHandoverExpert
+
+    return TwoArmHandoverExpert(env.controller_frames())
+
+
 #: spec -> factory(env) -> expert module.
 EXPERTS: dict[str, Callable] = {
     "zoo:reach-2dof": _zoo,
@@ -85,6 +91,7 @@ EXPERTS: dict[str, Callable] = {
     "robosuite:PickPlaceCan": _pick_place_can,
     "robosuite:NutAssemblySquare": _square_nut,
     "robosuite:TwoArmLift": _two_arm_lift,
+    "robosuite:TwoArmHandover": _two_arm_handover,
 }
 
 

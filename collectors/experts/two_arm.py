@@ -1,4 +1,4 @@
-"""A scripted two-arm expert for robosuite's TwoArmLift (two Pandas), DexMimicGen's source demos.
+"""Scripted two-arm experts for robosuite's TwoArmLift and TwoArmHandover (two Pandas), DexMimicGen's sources.
 
 Stateless, per arm, from the TensorDict alone (``eef_pose [2, 4, 4]``, ``object_poses`` (the pot),
 ``subtask_signals`` (each arm's handle grasp)): arm ``k`` servos its grip site onto handle ``k``
@@ -24,7 +24,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from ..mimicgen.poses import ControllerFrame, action_from_target
 
-__all__ = ["TwoArmLiftExpert", "make_two_arm_lift_expert"]
+__all__ = ["TwoArmLiftExpert", "make_two_arm_lift_expert", "TwoArmHandoverExpert"]
 
 _DOWN = np.diag([1.0, -1.0, -1.0])  # a grip site pointing down, fingers closing along world x
 
@@ -99,3 +99,88 @@ def make_two_arm_lift_expert(env) -> TwoArmLiftExpert:
         p = sim.data.geom_xpos[sim.model.geom_name2id(geoms[0])]  # the bar's centre geom
         handles.append(np.linalg.inv(pot) @ np.r_[p, 1.0])
     return TwoArmLiftExpert(np.array(handles)[:, :3], env.controller_frames())
+
+
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _across(axis: np.ndarray, eef: np.ndarray) -> np.ndarray:
+    """A hand-down rotation whose fingers close across the horizontal ``axis``, the one of the two
+    (turned by π) nearer the hand's current orientation."""
+    yaw = np.arctan2(axis[1], axis[0]) + np.pi / 2
+    a, b = _rz(yaw) @ _DOWN, _rz(yaw + np.pi) @ _DOWN
+    return a if np.trace(a.T @ eef[:3, :3]) >= np.trace(b.T @ eef[:3, :3]) else b
+
+
+class TwoArmHandoverExpert(TensorDictModuleBase):
+    """TwoArmHandover: arm 0 picks the hammer up by its handle near the head, carries it to a hand-over
+    point turning it so the handle's free end points at arm 1; arm 1 then grasps that end; arm 0
+    lets go and backs off. Stateless, from the hammer's pose (``object_poses``: the handle, its z
+    axis towards the head) and the two grasp signals.
+
+    Args:
+        frames: the env's ``controller_frames()``.
+        handover: where arm 0 brings its grip site (world, m).
+        ready: where arm 1 waits (world, m).
+        grip0, grip1: where each arm grasps, along the handle from its centre (m; + is towards the head).
+    """
+
+    in_keys = ["eef_pose", "object_poses", "subtask_signals"]
+    out_keys = ["action"]
+
+    def __init__(self, frames: list[dict], *, handover=(0.0, -0.05, 0.97), ready=(0.0, 0.25, 1.05), grip0: float = 0.045,
+                 grip1: float = -0.05, hover: float = 0.08, funnel: float = 4.0, close_tol: float = 0.012):
+        super().__init__()
+        self.frames = [ControllerFrame.from_dict(f) for f in frames]
+        self.slices = [(f["pose"], f["gripper"]) for f in frames]
+        self.action_dim = max(f["gripper"][1] for f in frames)
+        self.handover, self.ready = np.asarray(handover, float), np.asarray(ready, float)
+        self.grip0, self.grip1, self.hover, self.funnel, self.close_tol = grip0, grip1, hover, funnel, close_tol
+
+    def _approach(self, eef: np.ndarray, point: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, float]:
+        """Funnel onto ``point`` from above (fingers open), close once there."""
+        T = np.eye(4)
+        T[:3, :3] = R
+        xy = float(np.linalg.norm(eef[:2, 3] - point[:2]))
+        if xy < self.close_tol and abs(eef[2, 3] - point[2]) < self.close_tol:
+            T[:3, 3] = point
+            return T, 1.0
+        T[:3, 3] = point + [0.0, 0.0, min(self.hover, self.funnel * xy)]
+        return T, -1.0
+
+    def targets(self, eef: np.ndarray, hammer: np.ndarray, grasp: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        u = hammer[:3, 2].copy()  # the handle's axis, towards the head
+        u[2] = 0.0
+        u /= max(np.linalg.norm(u), 1e-9)
+        g0 = hammer[:3, 3] + self.grip0 * hammer[:3, 2]
+        g1 = hammer[:3, 3] + self.grip1 * hammer[:3, 2]
+        hold1 = np.eye(4)
+        hold1[:3, :3], hold1[:3, 3] = eef[1][:3, :3], self.ready
+        if grasp[1]:  # arm 1 has the handle: arm 0 lets go and backs off, arm 1 lifts a little
+            back = eef[0].copy()
+            back[:3, 3] = eef[0][:3, 3] + ([0.0, 0.0, 0.0] if grasp[0] else [0.0, -0.05, 0.05])
+            up = eef[1].copy()
+            up[2, 3] += 0.0 if grasp[0] else 0.03
+            return [(back, -1.0), (up, 1.0)]
+        if not grasp[0]:  # arm 0 picks the hammer up; arm 1 waits
+            return [self._approach(eef[0], g0, _across(u, eef[0])), (hold1, -1.0)]
+        # arm 0 carries it to the hand-over point, turning it so the handle's free end (-u) points at arm 1 (+y)
+        turn = _wrap(np.arctan2(-1.0, 0.0) - np.arctan2(u[1], u[0]))
+        carry = np.eye(4)
+        carry[:3, :3] = _rz(turn) @ eef[0][:3, :3]
+        carry[:3, 3] = self.handover
+        there = np.linalg.norm(eef[0][:3, 3] - self.handover) < 0.03 and abs(turn) < 0.15
+        arm1 = self._approach(eef[1], g1, _across(u, eef[1])) if there else (hold1, -1.0)
+        return [(carry, 1.0), arm1]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        eef = tensordict.get("eef_pose").double().numpy()
+        hammer = tensordict.get("object_poses")[0].double().numpy()
+        grasp = tensordict.get("subtask_signals").numpy().astype(bool)
+        action = np.zeros(self.action_dim)
+        for k, ((target, g), frame, (pose, grip)) in enumerate(zip(self.targets(eef, hammer, grasp), self.frames,
+                                                                    self.slices)):
+            action[pose[0]:pose[1]] = np.clip(action_from_target(eef[k], target, frame), -1.0, 1.0)
+            action[grip[0]:grip[1]] = g
+        return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))

@@ -347,6 +347,17 @@ MULTI_ARM_TASKS: dict[str, MultiArmSpec] = {
          (Subtask("pot", "arm1_grasp_handle1", (5, 10), **_nn()), Subtask("pot"))),
         coordination=(Coordination((0, 1), (1, 1), "transform"),),
     ),
+    # arm 0 picks the hammer up (relative to the hammer) while arm 1 waits; the hand-over is a coordinated
+    # pair replayed where it happened (arm 0 carries and holds, arm 1 comes in and grasps the handle: they
+    # end together at arm 1's grasp); arm 0 may let go only once arm 1 holds it (ordering); arm 1 lifts
+    "TwoArmHandover": MultiArmSpec(
+        "robosuite:TwoArmHandover",
+        ((Subtask("hammer", "arm0_grasp_hammer", (5, 10), **_nn()), Subtask("hammer", "arm1_grasp_handle"),
+          Subtask(None)),
+         (Subtask(None, "arm0_grasp_hammer"), Subtask(None, "arm1_grasp_handle"), Subtask(None))),
+        coordination=(Coordination((0, 1), (1, 1), "replay"),),
+        ordering=(Ordering((0, 0), (1, 1)), Ordering((1, 1), (0, 2))),
+    ),
 }
 
 
