@@ -5,6 +5,8 @@
   the sketch is ``firmware/braccio_serial/braccio_serial.ino``.
 - :mod:`.fake_braccio`: that board emulated on a pseudo-terminal, for tests and the twin.
 - :mod:`.safety`: ``SafeRobot`` — joint limits, maximum step, workspace box, rate limit, watchdog.
+- :mod:`.cameras`: ``OpenCVCamera``, ``SimRGBDCamera`` (the MuJoCo twin's RGB-D, depth noise), ``make_camera``.
+- :mod:`.detection`: ``ColorDetector`` and ``deproject`` (median masked depth -> camera / world xyz).
 
 Optional SDKs (depthai, pyrealsense2, kortex_api) are imported only by the adapters that need them.
 """

@@ -96,3 +96,59 @@ def test_the_watchdog_stops_the_arm_when_commands_stop(fake):
         time.sleep(0.6)
         assert robot.stopped_by_watchdog >= 1 and "watchdog" in robot.violations[0]
         assert fake.received[-1].startswith("M 100 80 100 95 90 40")  # the stop: hold where it is
+
+
+def test_deprojection_by_hand_and_without_depth():
+    import numpy as np
+
+    from robozoo.hardware.detection import Detection, deproject
+
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+    mask = np.zeros((80, 100), bool)
+    mask[39, 59] = True
+    depth = np.ones((80, 100))
+    det = Detection((59, 39, 60, 40), mask)
+    np.testing.assert_allclose(deproject(det, depth, K), [0.095, -0.005, 1.0])  # 1 m * K^-1 [59.5, 39.5, 1]
+    T = np.eye(4)
+    T[0, 3] = 1.0
+    np.testing.assert_allclose(deproject(det, depth, K, T), [1.095, -0.005, 1.0])
+    with pytest.raises(HardwareError, match="no valid depth"):
+        deproject(det, np.zeros_like(depth), K)
+
+
+def test_the_simulated_depth_camera_finds_a_red_box_in_3d():
+    import mujoco
+    import numpy as np
+
+    from robozoo.hardware.cameras import DepthNoise, SimRGBDCamera
+    from robozoo.hardware.detection import ColorDetector, deproject
+
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_light(pos=[0, 0, 2], dir=[0, 0, -1])
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.01], rgba=[0.9, 0.9, 0.9, 1])
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.02, 0.02], pos=[0.1, -0.05, 0.02],
+                            rgba=[0.9, 0.05, 0.05, 1])
+    spec.worldbody.add_camera(name="cam", pos=[0.6, 0, 0.6], xyaxes=[0, 1, 0, -0.707, 0, 0.707])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    errors = []
+    for noise in (None, DepthNoise(0.005, dropout=0.1)):
+        with SimRGBDCamera(model, lambda: data, "cam", noise=noise) as cam:
+            frame = cam.read()
+            (det,) = ColorDetector()(frame.rgb)
+            errors.append(np.linalg.norm(deproject(det, frame.depth, frame.K, cam.T_world_cam) - [0.1, -0.05, 0.02]))
+    assert errors[0] < 0.025 and errors[1] < 0.03  # the visible faces' points, within the box's half-size
+    assert ColorDetector()(np.full((10, 10, 3), 200, np.uint8)) == []
+
+
+def test_missing_sdks_cameras_and_frames_are_named(tmp_path):
+    from robozoo.hardware.cameras import OpenCVCamera, make_camera
+
+    pytest.importorskip("cv2")
+    with pytest.raises(HardwareError, match="pip install depthai"):
+        make_camera("oakd")
+    with pytest.raises(HardwareError, match="cannot open"):
+        OpenCVCamera(str(tmp_path / "no_such_video.mp4")).connect()
+    with pytest.raises(ValueError, match="unknown kind"):
+        make_camera("kinect")

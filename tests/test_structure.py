@@ -16,6 +16,7 @@ FORBIDDEN = {
     "envs": {"agents", "collectors", "replay", "trainers", "recipes", "benchmarks"},
     "common": {"agents", "collectors", "replay", "trainers", "recipes", "benchmarks"},
     "trainers": {"recipes", "benchmarks"},
+    "hardware": {"agents", "collectors", "replay", "trainers", "recipes", "benchmarks"},
 }
 
 
