@@ -7,6 +7,7 @@
 - :mod:`.safety`: ``SafeRobot`` — joint limits, maximum step, workspace box, rate limit, watchdog.
 - :mod:`.cameras`: ``OpenCVCamera``, ``SimRGBDCamera`` (the MuJoCo twin's RGB-D, depth noise), ``make_camera``.
 - :mod:`.detection`: ``ColorDetector`` and ``deproject`` (median masked depth -> camera / world xyz).
+- :mod:`.calibration`: ChArUco intrinsics, board pose, eye-to-hand extrinsics, the calibration file.
 
 Optional SDKs (depthai, pyrealsense2, kortex_api) are imported only by the adapters that need them.
 """

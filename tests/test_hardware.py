@@ -152,3 +152,82 @@ def test_missing_sdks_cameras_and_frames_are_named(tmp_path):
         OpenCVCamera(str(tmp_path / "no_such_video.mp4")).connect()
     with pytest.raises(ValueError, match="unknown kind"):
         make_camera("kinect")
+
+
+def _board_scene(tmp_path, board):
+    import cv2
+    import mujoco
+
+    cv2.imwrite(str(tmp_path / "board.png"), board.generateImage((1050, 750), marginSize=0))
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_light(pos=[0, 0, 2], dir=[0, 0, -1])
+    spec.add_texture(name="board", type=mujoco.mjtTexture.mjTEXTURE_2D, file=str(tmp_path / "board.png"))
+    spec.add_material(name="board").textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "board"
+    # 7 x 5 squares of 3 cm on a box's top face; MuJoCo maps the image's top row to the face's +y edge, so
+    # the board's frame (OpenCV: origin at the image's top-left corner, x right, y down) is T_WORLD_BOARD
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.105, 0.075, 0.001], pos=[0, 0, 0.001],
+                            material="board")
+    spec.worldbody.add_camera(name="cam", pos=[0.0, -0.25, 0.45], xyaxes=[1, 0, 0, 0, 0.87, 0.5])
+    return spec.compile()
+
+
+def test_calibration_recovers_the_simulated_cameras_intrinsics_and_extrinsic(tmp_path):
+    import mujoco
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from robozoo.envs.camera import MujocoRGBDCamera, camera_intrinsics, camera_pose
+    from robozoo.hardware.calibration import (board_pose, calibrate_intrinsics, charuco_board, load_calibration,
+                                              pose_error, save_calibration)
+
+    board = charuco_board((7, 5), 0.03, 0.022)
+    model = _board_scene(tmp_path, board)
+    data = mujoco.MjData(model)
+    cam = MujocoRGBDCamera(model, "cam", 640, 480)
+    rng, views = np.random.default_rng(0), []
+    for _ in range(10):  # views from around the board, each looking at it
+        pos = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.3, -0.15), rng.uniform(0.35, 0.5)])
+        z = pos - [rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0]
+        z /= np.linalg.norm(z)
+        x = np.cross([0, 0, 1], z)
+        x /= np.linalg.norm(x)
+        q = Rotation.from_matrix(np.stack([x, np.cross(z, x), z], 1)).as_quat()
+        model.cam_pos[0], model.cam_quat[0] = pos, [q[3], q[0], q[1], q[2]]
+        mujoco.mj_forward(model, data)
+        views.append(cam.render(data).rgb)
+    K, dist, rms = calibrate_intrinsics(views, board, distortion=False)
+    K_true = camera_intrinsics(model, "cam", 640, 480)
+    assert rms < 0.5 and abs(K[0, 0] / K_true[0, 0] - 1) < 0.02 and np.abs(K[:2, 2] - K_true[:2, 2]).max() < 5
+    T_world_board = np.array([[1, 0, 0, -0.105], [0, -1, 0, 0.075], [0, 0, -1, 0.002], [0, 0, 0, 1.0]])
+    true = camera_pose(model, data, "cam")
+    mm, deg = pose_error(T_world_board @ np.linalg.inv(board_pose(views[-1], board, K_true)), true)
+    assert mm <= 5 and deg <= 1  # the extrinsic, with the camera's own intrinsics (as an OAK-D reports them)
+    path = save_calibration(tmp_path / "calib.json", K=K, dist=dist, T_base_cam=true)
+    np.testing.assert_allclose(load_calibration(path)["T_base_cam"], true)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(HardwareError, match="not a robozoo calibration file"):
+        load_calibration(tmp_path / "bad.json")
+    cam.close()
+
+
+def test_eye_to_hand_recovers_a_known_camera_pose():
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from robozoo.hardware.calibration import eye_to_hand, pose_error
+
+    rng = np.random.default_rng(1)
+
+    def pose(rotvec, t):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = Rotation.from_rotvec(rotvec).as_matrix(), t
+        return T
+
+    T_base_cam = pose([2.2, 0.1, -0.3], [0.6, 0.1, 0.5])
+    T_gripper_board = pose([0.1, -0.2, 0.3], [0.0, 0.02, 0.05])
+    grippers = [pose(rng.normal(0, 0.5, 3), rng.uniform([0.2, -0.2, 0.1], [0.4, 0.2, 0.3])) for _ in range(8)]
+    boards = [np.linalg.inv(T_base_cam) @ G @ T_gripper_board for G in grippers]
+    mm, deg = pose_error(eye_to_hand(grippers, boards), T_base_cam)
+    assert mm < 1 and deg < 0.1
+    with pytest.raises(ValueError, match=">= 3 paired poses"):
+        eye_to_hand(grippers[:2], boards[:2])
