@@ -18,11 +18,11 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from robozoo.collectors import make_expert, write_demo_video
-from robozoo.collectors.mimicgen import collect_sources, generate, multi_arm_spec
+from robozoo.collectors import write_demo_video
+from robozoo.collectors.mimicgen import generate, multi_arm_spec, progress_logger, sources_file
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
-from robozoo.replay import read_demos, write_demos
+from robozoo.replay import read_demos
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,25 +65,10 @@ def main(cfg: Config) -> dict:
     spec = multi_arm_spec(cfg.task, mode=None if cfg.coordination == "default" else cfg.coordination,
                           ordering=cfg.ordering)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
-    if cfg.sources.isdigit():
-        env = make_env(spec.env, horizon=cfg.horizon)
-        env.set_seed(cfg.seed)
-        spec.check(env.object_names, env.subtask_names, len(env.arm_names))  # before any step
-        path = write_demos(out / "sources.hdf5", collect_sources(env, make_expert(env), int(cfg.sources)),
-                           env.dataset_meta())
-        print(f"recorded {cfg.sources} source demos of {spec.env} to {path}")
-    else:
-        path = Path(cfg.sources)
-    seen = [0]
-
-    def progress(stats):
-        run.advance(min(stats["successes"], cfg.generate) - seen[0])
-        seen[0] = min(stats["successes"], cfg.generate)
-        run.log({"train/generation_rate": stats["generation_rate"], "train/attempts": stats["attempts"]}, seen[0])
-
+    path = sources_file(cfg.sources, spec, out, horizon=cfg.horizon, seed=cfg.seed)
     stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
                      backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
-                     progress=progress, guarantee=not cfg.smoke)
+                     progress=progress_logger(run, cfg.generate), guarantee=not cfg.smoke)
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
     if cfg.video and stats["successes"]:  # one generated demo, re-rendered from its states
         episode = read_demos(out / "demo.hdf5", demos=["demo_0"])[0][0]

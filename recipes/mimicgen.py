@@ -18,11 +18,8 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from robozoo.collectors import make_expert
-from robozoo.collectors.mimicgen import collect_sources, generate, task_spec
+from robozoo.collectors.mimicgen import generate, progress_logger, sources_file, task_spec
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
-from robozoo.envs import make_env
-from robozoo.replay import write_demos
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,24 +66,11 @@ def main(cfg: Config) -> dict:
         overrides["selection"] = cfg.strategy
     spec = dataclasses.replace(task_spec(cfg.task, **overrides), settle_tolerance=cfg.settle_tolerance)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
-    if cfg.sources.isdigit():
-        env = make_env(spec.env, horizon=cfg.horizon)
-        env.set_seed(cfg.seed)
-        path = write_demos(out / "sources.hdf5", collect_sources(env, make_expert(env), int(cfg.sources)),
-                           env.dataset_meta())
-        print(f"recorded {cfg.sources} source demos of {spec.env} to {path}")
-    else:
-        path = Path(cfg.sources)
-    seen = [0]
-
-    def progress(stats):
-        run.advance(min(stats["successes"], cfg.generate) - seen[0])
-        seen[0] = min(stats["successes"], cfg.generate)
-        run.log({"train/generation_rate": stats["generation_rate"], "train/attempts": stats["attempts"]}, seen[0])
-
+    path = sources_file(cfg.sources, spec, out, horizon=cfg.horizon, seed=cfg.seed)
     stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
                      backend=cfg.backend, ray_address=cfg.ray_address, seed=cfg.seed, max_attempts=cfg.max_attempts,
-                     method=cfg.method, noise=cfg.action_noise, progress=progress, guarantee=not cfg.smoke)
+                     method=cfg.method, noise=cfg.action_noise, progress=progress_logger(run, cfg.generate),
+                     guarantee=not cfg.smoke)
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
     run.finish(summary)
     print(f"{cfg.method} on {spec.env}: {stats['successes']} successes in {stats['attempts']} attempts "

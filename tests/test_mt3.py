@@ -12,7 +12,7 @@ from robozoo.collectors.retrieval.evaluation import failure, pose_error
 from robozoo.collectors.retrieval.library import build_library, read_library, write_library
 from robozoo.collectors.retrieval.policy import CloudEncoder, MT3Policy, make_policy
 from robozoo.envs import make_env
-from robozoo.envs.tabletop import TabletopTask, topdown_pose
+from robozoo.envs.tabletop import TabletopTask
 from robozoo.replay import DatasetError
 
 TASKS = [TabletopTask.parse(t) for t in ("pick/box/0", "open/drawer/0", "push/box/1/front")]

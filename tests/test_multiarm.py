@@ -115,8 +115,6 @@ class _KinematicTwoArms:
                           object_poses=torch.as_tensor(self.obj[None], dtype=torch.float32))
 
     def step(self, action):
-        import numpy as np
-
         a = action.double().numpy()
         for k, (f, cf) in enumerate(zip(self.frames, self.cf)):
             p0, p1 = f["pose"]

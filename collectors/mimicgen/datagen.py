@@ -53,6 +53,40 @@ def collect_sources(env, expert, n: int, *, tail: int = 10, max_attempts: int | 
     return out
 
 
+def sources_file(sources: str, spec, out: str | os.PathLike, *, horizon: int, seed: int = 0) -> Path:
+    """A recipe's ``--sources``: a count (record that many scripted-expert demos of ``spec.env`` to
+    ``out/sources.hdf5``, after checking the spec against the env) or an existing file's path."""
+    from ...envs import make_env
+    from ...replay import write_demos
+    from ..experts import make_expert
+
+    if not str(sources).isdigit():
+        return Path(sources)
+    env = make_env(spec.env, horizon=horizon)
+    env.set_seed(seed)
+    if isinstance(spec, MultiArmSpec):
+        spec.check(env.object_names, env.subtask_names, len(env.arm_names))  # before any step
+    else:
+        spec.check_env(env.object_names, env.subtask_names, len(env.arm_names))
+    path = write_demos(Path(out) / "sources.hdf5", collect_sources(env, make_expert(env), int(sources)),
+                       env.dataset_meta())
+    print(f"recorded {sources} source demos of {spec.env} to {path}")
+    return path
+
+
+def progress_logger(run, target: int) -> Callable[[dict], None]:
+    """A ``generate(progress=...)`` callback advancing ``run`` (a RunOutputs) by successes, up to ``target``."""
+    seen = [0]
+
+    def progress(stats: dict) -> None:
+        now = min(stats["successes"], target)
+        run.advance(now - seen[0])
+        seen[0] = now
+        run.log({"train/generation_rate": stats["generation_rate"], "train/attempts": stats["attempts"]}, now)
+
+    return progress
+
+
 def demo_noise_attempt(env, source, frames, rng: np.random.Generator, sigma: float = 0.05) -> Attempt:
     """The Demo-Noise baseline (DexMimicGen, Jiang et al. 2024): replay a source's actions,
     with N(0, σ²) noise on the pose dims, from a *new* initial state; no re-targeting."""
