@@ -165,3 +165,21 @@ def test_the_policy_runs_coordinated_segments_to_a_common_end_and_copies_gripper
     np.testing.assert_array_equal(grips[20:30, 1], f32(grip[19, 1, 0]))  # the padding holds
     np.testing.assert_array_equal(grips[30:, 1], f32(grip[20:, 1, 0]))
     np.testing.assert_allclose(env.eef[:, :3, 3], target[-1][:, :3, 3], atol=1e-6)  # per-arm frames: both arrive
+
+
+def test_dexmimicgen_recipe_smoke_on_two_arm_lift(tmp_path):
+    """Parallel grasps then a coordinated lift, end to end on robosuite: sources, one attempt, the files."""
+    import json
+
+    from robozoo.recipes.dexmimicgen import Config, main
+
+    import h5py
+
+    summary = main(Config(smoke=True, sources="1", out=str(tmp_path / "run")))
+    stats = json.loads((tmp_path / "run" / "stats.json").read_text())
+    assert stats["task"] == "robosuite:TwoArmLift" and summary["attempts"] >= 1
+    written = [f for f in ("demo.hdf5", "demo_failed.hdf5") if (tmp_path / "run" / f).exists()]
+    with h5py.File(tmp_path / "run" / written[0], "r") as f:
+        demo = f["data/demo_0"]
+        assert sorted(demo["datagen_info/eef_pose"]) == ["robot0_right", "robot1_right"]  # one group per arm
+        assert demo["src_demo_inds"].shape[0] == 2  # each arm's lane picked its sources
