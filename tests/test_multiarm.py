@@ -1,5 +1,7 @@
 """DexMimicGen's scheduler and constraints on toy two-arm subtask lists (no env)."""
 
+import os
+
 import pytest
 
 from robozoo.collectors.mimicgen.multiarm import Coordination, MultiArmSpec, Ordering, simulate_schedule
@@ -167,6 +169,8 @@ def test_the_policy_runs_coordinated_segments_to_a_common_end_and_copies_gripper
     np.testing.assert_allclose(env.eef[:, :3, 3], target[-1][:, :3, 3], atol=1e-6)  # per-arm frames: both arrive
 
 
+@pytest.mark.skipif(not os.environ.get("ROBOZOO_SLOW_TESTS"),
+                    reason="robosuite TwoArmLift end to end, ~35 s; set ROBOZOO_SLOW_TESTS=1 (make test's 10-minute budget)")
 def test_dexmimicgen_recipe_smoke_on_two_arm_lift(tmp_path):
     """Parallel grasps then a coordinated lift, end to end on robosuite: sources, one attempt, the files."""
     import json
