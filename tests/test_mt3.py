@@ -15,7 +15,9 @@ from robozoo.envs import make_env
 from robozoo.envs.tabletop import TabletopTask
 from robozoo.replay import DatasetError
 
-TASKS = [TabletopTask.parse(t) for t in ("pick/box/0", "open/drawer/0", "push/box/1/front")]
+from robozoo.envs.tabletop import spread_tasks
+
+TASKS = spread_tasks(5)  # one task of each skill: pick/box/0, push/box/0/left, insert, place, open/drawer/0
 
 
 @pytest.fixture(scope="module")
@@ -69,9 +71,10 @@ def test_ret_ret_solves_a_new_pose_and_refuses_bad_input(library):
     assert td["success"].item() and policy.info["demo_task_id"] == "pick/box/0"
     assert policy.info["rmse"] < 0.005 and policy.info["seconds"] < 5
     reset = env.reset()
-    policy.task = "insert the peg into the hole"
+    picks_only = MT3Policy(demos[:1], CloudEncoder("d2"))
+    picks_only.task = "insert the peg into the hole"
     with pytest.raises(LookupError, match="no demo for skill 'insert'"):
-        policy(reset)
+        picks_only(reset)
     policy.task = "open the box"
     with pytest.raises(LookupError, match="no demo for skill 'open' on a 'box'"):
         policy(reset)
@@ -116,10 +119,11 @@ def test_pose_error_and_failure_categories_by_hand():
     assert failure({**ep, "success": True}, "seen") is None
 
 
-def test_mt3_recipe_smoke(tmp_path):
+def test_mt3_recipe_smoke(library, tmp_path):
     from robozoo.recipes.mt3 import Config, main
 
-    summary = main(Config(smoke=True, tasks=5, splits="seen", encoder="d2", out=str(tmp_path / "run")))
+    summary = main(Config(smoke=True, tasks=5, splits="seen", encoder="d2", library=str(library),
+                          out=str(tmp_path / "run")))  # the library the scripted expert recorded above
     seen = summary["seen"]
     assert seen["episodes"] == 5 and set(seen["per_skill"]) == {"pick", "push", "insert", "place", "open"}
     assert seen["success"] >= 0.6 and seen["seconds"]["max"] < 5

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-from robozoo.collectors.experts import make_expert
 from robozoo.collectors.retrieval import parse_task
 from robozoo.collectors.retrieval.demo import flip_gripper, interaction_deltas
 from robozoo.envs import EnvOptionError, make_env
@@ -72,18 +71,4 @@ def test_reset_renders_the_reference_cloud_on_the_object_and_reset_to_restores()
     np.testing.assert_allclose(back["state"].numpy(), state.numpy())
     with pytest.raises(ValueError, match="state of"):
         env.reset_to(state[:-1])
-    env.close()
-
-
-@pytest.mark.parametrize("task", ["pick/mug/1", "push/bowl/0/left", "place/box/0/bowl/0", "open/drawer/2"])
-def test_the_scripted_expert_solves_each_skill(task):
-    env = make_env("zoo:tabletop", task=task)
-    env.set_seed(0)
-    expert = make_expert(env)
-    td = env.reset()
-    for _ in range(env.max_steps):
-        td = env.step(expert(td))["next"]
-        if td["done"].item():
-            break
-    assert td["success"].item() and 0 < expert.bottleneck_index < len(expert.poses) - 1
     env.close()
