@@ -304,8 +304,6 @@ class TabletopEnv(RobozooEnv):
         self._finger_q = np.array([m.jnt_qposadr[m.joint(f"gripper/finger_joint{i}").id] for i in (1, 2)])
         self._arm_q = np.array([m.jnt_qposadr[m.joint(j).id] for j in _JOINTS])
         self._obj_body = m.body("obj").id
-        self._obj_free = m.body_mocapid[self._obj_body] < 0 and m.body_jntnum[self._obj_body] > 0
-        self._obj_qadr = int(m.jnt_qposadr[m.body_jntadr[self._obj_body]]) if self._obj_free else None
         self._slide_q = (int(m.jnt_qposadr[m.joint("obj/slide").id]) if task.obj == "drawer" else None)
         self._ref_body = m.body(self.reference).id
         self._ref_geoms = object_geoms(m, self.reference)
