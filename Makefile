@@ -43,7 +43,7 @@ data-demo: $(STAMP)
 	$(PY) recipes/demo.py
 
 test: $(STAMP)
-	$(PY) -m pytest -n 2 --durations=12 tests
+	$(PY) -m pytest -n 2 --dist loadgroup --durations=12 tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/env_step.py

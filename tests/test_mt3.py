@@ -17,6 +17,9 @@ from robozoo.replay import DatasetError
 
 from robozoo.envs.tabletop import spread_tasks
 
+#: One xdist worker runs this file, so the library below is recorded once (make test: --dist loadgroup).
+pytestmark = pytest.mark.xdist_group("mt3_library")
+
 TASKS = spread_tasks(5)  # one task of each skill: pick/box/0, push/box/0/left, insert, place, open/drawer/0
 
 
