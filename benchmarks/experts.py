@@ -1,6 +1,7 @@
 """Scripted-expert success rates: 50 evaluation episodes per task, printed as one JSON object.
 
     python benchmarks/experts.py [--episodes 50] [--seed 0] [--only zoo:reach-2dof ...]
+    python benchmarks/experts.py --only none --tabletop 8 --episodes 2   # every zoo:tabletop task (MT3's family)
 
 Episode success = ``success`` true at some step (robomimic's convention).
 """
@@ -29,6 +30,8 @@ TASKS = {
     "robosuite:Stack": {"horizon": 150},
     "robosuite:NutAssemblySquare": {"horizon": 200},
     "robosuite:PickPlaceCan": {"horizon": 250},
+    "robosuite:TwoArmLift": {"horizon": 200},
+    "robosuite:TwoArmHandover": {"horizon": 300},
 }
 
 
@@ -37,6 +40,7 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--only", nargs="*", default=None)
+    p.add_argument("--tabletop", type=int, default=0, help="also every zoo:tabletop task on this many instances per class")
     args = p.parse_args(argv)
     results = {}
     for spec, options in TASKS.items():
@@ -52,6 +56,18 @@ def main(argv=None) -> dict:
             "wall_s": round(time.perf_counter() - t0, 1),
         }
         env.close()
+    if args.tabletop:
+        from robozoo.envs.tabletop import task_family
+
+        ok = {}
+        for task in task_family(args.tabletop):
+            env = make_env("zoo:tabletop", task=task)
+            env.set_seed(args.seed)
+            res = evaluate(env, make_expert(env), args.episodes, stop_on_success=True)
+            ok.setdefault(task.skill, []).append(res["success_rate"])
+            env.close()
+        results["zoo:tabletop"] = {skill: sum(v) / len(v) for skill, v in ok.items()} | {
+            "tasks": sum(len(v) for v in ok.values()), "episodes_per_task": args.episodes, "seed": args.seed}
     print(json.dumps(results, indent=1))
     return results
 

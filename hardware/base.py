@@ -23,7 +23,18 @@ class HardwareError(RuntimeError):
     """A device is missing, silent, or answered something the driver cannot use."""
 
 
-class Robot(abc.ABC):
+class _Connected:
+    """``with device:`` connects on entry and disconnects on exit (both interfaces share it)."""
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc) -> Any:
+        self.disconnect()
+
+
+class Robot(_Connected, abc.ABC):
     """An arm: ``observation_features`` / ``action_features`` name the entries of
     :meth:`get_observation` and :meth:`send_action` (``{name: unit}``)."""
 
@@ -59,13 +70,6 @@ class Robot(abc.ABC):
         if self.is_connected:
             self.send_action(self.get_observation())
 
-    def __enter__(self) -> "Robot":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.disconnect()
-
 
 @dataclass
 class CameraFrame:
@@ -78,7 +82,7 @@ class CameraFrame:
     stamp: float
 
 
-class Camera(abc.ABC):
+class Camera(_Connected, abc.ABC):
     """A camera: :meth:`read` blocks for a new frame; :meth:`async_read` returns the latest one a
     background thread keeps, refusing one older than ``max_age_s``."""
 
@@ -129,10 +133,3 @@ class Camera(abc.ABC):
         if self._thread is not None:
             self._thread.join(timeout=1.0)
             self._thread = None
-
-    def __enter__(self) -> "Camera":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc) -> Any:
-        self.disconnect()

@@ -47,7 +47,7 @@ def run_episode(env, policy, task: TabletopTask, demo_poses: dict) -> dict:
     for _ in range(env.max_steps):
         td = env.step(policy(td))
         nxt = td["next"]
-        if isinstance(policy, MT3Policy) and 0 <= policy._k - policy._align_len < 6:
+        if isinstance(policy, MT3Policy) and 0 <= policy.steps_since_alignment < 6:
             gap = 1000 * float(np.linalg.norm(nxt["eef_pose"][0, :3, 3].double().numpy()
                                               - policy.info["bottleneck"][:3, 3]))
             aligned_error = gap if aligned_error is None else min(aligned_error, gap)

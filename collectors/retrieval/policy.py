@@ -237,6 +237,11 @@ class MT3Policy(PlanFollower):
         self.info: dict = {}
         self._align_len, self._bottleneck, self._feats = 0, None, None
 
+    @property
+    def steps_since_alignment(self) -> int:
+        """Steps taken since the alignment's last waypoint (negative while aligning)."""
+        return self._k - self._align_len
+
     def plan(self, td: TensorDictBase) -> tuple[np.ndarray, np.ndarray]:
         if self.task is None:
             raise ValueError("MT3Policy: set policy.task to the task name (e.g. 'pick up the mug') before an episode")
