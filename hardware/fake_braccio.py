@@ -12,6 +12,7 @@ answers as ``hardware/firmware/braccio_serial/braccio_serial.ino`` does: ``READY
 from __future__ import annotations
 
 import os
+import select
 import threading
 import time
 import tty
@@ -67,8 +68,6 @@ class FakeBraccio:
         buf = b""
         while not self._stop.is_set():
             try:
-                import select
-
                 ready, _, _ = select.select([self._master], [], [], 0.02)
                 if not ready:
                     continue
