@@ -72,3 +72,12 @@ def test_reset_renders_the_reference_cloud_on_the_object_and_reset_to_restores()
     with pytest.raises(ValueError, match="state of"):
         env.reset_to(state[:-1])
     env.close()
+
+
+def test_the_expert_imports_first_without_a_cycle():
+    import subprocess
+    import sys
+
+    # make_expert(env) imports the expert before anything else of collectors.retrieval has loaded
+    r = subprocess.run([sys.executable, "-c", "import robozoo.collectors.experts.tabletop"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-500:]

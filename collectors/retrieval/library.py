@@ -30,7 +30,6 @@ import numpy as np
 from ...envs import make_env
 from ...envs.tabletop import TabletopTask, topdown_pose
 from ...replay.hdf5 import DatasetError, atomic_hdf5
-from ..experts.tabletop import TabletopExpert
 from .demo import MT3Demo
 
 __all__ = ["record_demo", "build_library", "write_library", "read_library"]
@@ -38,7 +37,7 @@ __all__ = ["record_demo", "build_library", "write_library", "read_library"]
 FORMAT = "robozoo-mt3"
 
 
-def record_demo(env, expert: TabletopExpert | None = None, *, attempts: int = 3) -> MT3Demo:
+def record_demo(env, expert=None, *, attempts: int = 3) -> MT3Demo:
     """One successful expert episode on ``env`` (a ``zoo:tabletop`` env), as an :class:`MT3Demo`.
 
     ``meta`` holds ``task_id``, ``observations`` ``[T, 12]``, ``actions`` ``[T, 5]``, ``states``,
@@ -48,6 +47,8 @@ def record_demo(env, expert: TabletopExpert | None = None, *, attempts: int = 3)
     Raises:
         RuntimeError: the expert failed ``attempts`` times in a row (each try is a new reset).
     """
+    from ..experts.tabletop import TabletopExpert  # here: the expert itself imports retrieval's demo record
+
     expert = expert if expert is not None else TabletopExpert(env.task)
     for _ in range(attempts):
         td = env.reset()
@@ -78,6 +79,8 @@ def record_demo(env, expert: TabletopExpert | None = None, *, attempts: int = 3)
 def build_library(tasks: Sequence[TabletopTask], demos_per_task: int = 1, *, seed: int = 0,
                   **env_options) -> list[MT3Demo]:
     """``demos_per_task`` demos of every task (each task's env seeded ``seed + index``)."""
+    from ..experts.tabletop import TabletopExpert
+
     out = []
     for i, task in enumerate(tasks):
         env = make_env("zoo:tabletop", task=task, **env_options)
