@@ -13,7 +13,7 @@ in order:
 
 A clamp or refusal is logged with its reason and counted in ``violations``; nothing is passed
 through unchecked. A **watchdog** thread stops the arm (:meth:`~.base.Robot.stop`) when no command
-has arrived for ``watchdog_s``; an error inside the wrapped robot's ``send_action`` also stops it
+has arrived for ``watchdog_s`` (once per silence: the next command re-arms it); an error inside the wrapped robot's ``send_action`` also stops it
 before the error propagates, and :meth:`disconnect` stops it first.
 """
 
@@ -64,6 +64,7 @@ class SafeRobot(Robot):
         self._watchdog: threading.Thread | None = None
         self._stop = threading.Event()
         self.stopped_by_watchdog = 0
+        self._watchdog_fired = False
 
     @property
     def observation_features(self):
@@ -87,7 +88,7 @@ class SafeRobot(Robot):
 
     def connect(self) -> None:
         self.robot.connect()
-        self._last, self._heard = -math.inf, time.monotonic()
+        self._last, self._heard, self._watchdog_fired = -math.inf, time.monotonic(), False
         if self.limits.watchdog_s:
             self._stop.clear()
             self._watchdog = threading.Thread(target=self._watch, daemon=True)
@@ -97,11 +98,12 @@ class SafeRobot(Robot):
         while not self._stop.wait(self.limits.watchdog_s / 4):
             if time.monotonic() - self._heard > self.limits.watchdog_s:
                 with self._lock:
-                    if time.monotonic() - self._heard > self.limits.watchdog_s:
+                    # once per silence: the stopped arm holds; the next command re-arms the watchdog
+                    if not self._watchdog_fired and time.monotonic() - self._heard > self.limits.watchdog_s:
                         self._violation(f"watchdog: no command for {self.limits.watchdog_s} s; stopping the arm")
                         self.robot.stop()
                         self.stopped_by_watchdog += 1
-                        self._heard = time.monotonic()
+                        self._watchdog_fired = True
 
     def disconnect(self) -> None:
         self._stop.set()
@@ -151,6 +153,7 @@ class SafeRobot(Robot):
         """Send the checked command; returns what was sent (the current pose when refused)."""
         with self._lock:
             now = self._heard = time.monotonic()
+            self._watchdog_fired = False
             current = self.robot.get_observation()
             if now - self._last < self.limits.min_period:
                 self._violation(f"refused: {now - self._last:.3f} s since the last command, under min_period "

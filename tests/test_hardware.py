@@ -93,9 +93,17 @@ def test_the_watchdog_stops_the_arm_when_commands_stop(fake):
         {f"{j}.pos": lim for j, lim in LIMITS.items()}, watchdog_s=0.2))
     with robot:
         robot.send_action({f"{j}.pos": float(v) for j, v in TARGET.items()})
-        time.sleep(0.6)
-        assert robot.stopped_by_watchdog >= 1 and "watchdog" in robot.violations[0]
+        deadline = time.monotonic() + 10.0  # a loaded CI machine: poll, not a fixed sleep
+        while not (robot.stopped_by_watchdog and fake.received[-1].startswith("M")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # more silence: the watchdog fires once per silence, not again
+        assert robot.stopped_by_watchdog == 1 and "watchdog" in robot.violations[0]
         assert fake.received[-1].startswith("M 100 80 100 95 90 40")  # the stop: hold where it is
+        robot.send_action({f"{j}.pos": float(v) for j, v in TARGET.items()})  # a command re-arms it
+        deadline = time.monotonic() + 10.0
+        while robot.stopped_by_watchdog < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert robot.stopped_by_watchdog == 2
 
 
 def test_deprojection_by_hand_and_without_depth():
