@@ -18,6 +18,7 @@ venv: $(STAMP)
 # torch==2.13.0 so pip never swaps in a CUDA build. robosuite goes in with --no-deps
 # (it pins mink==0.0.5 / opencv-python, which it never imports). robomimic too (its reader
 # checks our files in the tests; its full deps pull torchvision, which only its models need).
+# robosuite-models: the PandaDexRH/LH and GR1 robots of DexMimicGen's tasks (robot files only).
 # ray: the MimicGen generator's cluster backend.
 $(STAMP): pyproject.toml Makefile
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -26,7 +27,7 @@ $(STAMP): pyproject.toml Makefile
 	$(PIP) install -q torch==2.13.0 torchrl==0.14.1 tensordict==0.14.3
 	$(PIP) install -q torch==2.13.0 mujoco==3.8.1 dm-control==1.0.41 mink==1.2.0 \
 	    opencv-python-headless "gymnasium[mujoco]==1.4.0" pytest quadprog
-	$(PIP) install -q --no-deps robosuite==1.5.2
+	$(PIP) install -q --no-deps robosuite==1.5.2 robosuite-models==1.0.0
 	$(PIP) install -q --no-deps robomimic==0.3.0 six==1.17.0
 	$(PIP) install -q torch==2.13.0 ray==2.53.0
 	$(PIP) install -q torch==2.13.0 mujoco==3.8.1 numba scipy pillow termcolor tqdm

@@ -114,10 +114,20 @@ def _tool_hang_signals(env, grippers) -> _Signals:
     ]
 
 
+def _hook(env, hand, geoms) -> Callable[[], bool]:
+    """A dexterous hand's hook grasp: its four fingers (not the thumb) touch ``geoms`` while curled
+    (mean finger joint past 0.3 rad). robosuite's ``_check_grasp`` wants the thumb on the object
+    too, which a hook round a bar touches only by chance."""
+    fingers = hand.important_geoms["right_finger"]
+    joints = [env.sim.model.get_joint_qpos_addr(j) for j in hand.joints if "thumb" not in j]
+    return lambda: bool(env.check_contact(fingers, geoms) and np.mean(env.sim.data.qpos[joints]) > 0.3)
+
+
 def _two_arm_lift_signals(env, grippers) -> _Signals:
+    grasp = [_hook if g.dof > 1 else _grasp for g in grippers]  # Inspire hands: 6 finger commands
     return [
-        ("arm0_grasp_handle0", _grasp(env, grippers[0], env.pot.handle0_geoms)),
-        ("arm1_grasp_handle1", _grasp(env, grippers[1], env.pot.handle1_geoms)),
+        ("arm0_grasp_handle0", grasp[0](env, grippers[0], env.pot.handle0_geoms)),
+        ("arm1_grasp_handle1", grasp[1](env, grippers[1], env.pot.handle1_geoms)),
     ]
 
 
@@ -190,9 +200,11 @@ class RobosuiteEnv(RobozooEnv):
         render_camera: str = "agentview",
         device: Any = "cpu",
         options: dict[str, Any] | None = None,
+        ik: Any = None,
     ):
         super().__init__(device=device, batch_size=[])
         self._env = rs_env
+        self._ik = ik  # a MinkArms: robozoo delta-pose arm actions -> robosuite joint targets
         self.name = name
         self.spec = f"robosuite:{name}"
         self.options = dict(options or {})
@@ -261,6 +273,8 @@ class RobosuiteEnv(RobozooEnv):
         self._state_buf = np.zeros(self._sim.get_state().flatten().shape[0], dtype=np.float64)
 
         action_low, action_high = rs_env.action_spec
+        if ik is not None:
+            action_low, action_high = ik.action_bounds(action_low, action_high)
         self._build_specs(
             obs_dim=self._obs_dim,
             action_low=torch.as_tensor(action_low, dtype=torch.float32),
@@ -318,6 +332,8 @@ class RobosuiteEnv(RobozooEnv):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
         action = (action if self._on_cpu else action.cpu()).numpy()
+        if self._ik is not None:
+            action = self._ik.to_robosuite(action, self._sim.data)
         obs, reward, rs_done, _ = self._env.step(action)
         self._t += 1
         return self._observe(obs, reward=reward, terminated=bool(rs_done))
@@ -454,6 +470,8 @@ class RobosuiteEnv(RobozooEnv):
         Raises:
             ValueError: an arm's controller is not an absolute-scale delta pose controller.
         """
+        if self._ik is not None:
+            return self._ik.frames()
         frames, offset = [], 0
         for robot in self._env.robots:
             cc = robot.composite_controller
@@ -513,6 +531,18 @@ def _controller_config(robot: str, controller: str) -> dict[str, Any]:
     from robosuite import load_composite_controller_config, load_part_controller_config
 
     config = load_composite_controller_config(robot=robot)
+    if controller == "MINK_IK":  # joint targets from robozoo's mink IK (envs/mink_arms.py)
+        config["type"] = "BASIC"
+        for arm in ("right", "left"):
+            if arm in config["body_parts"]:
+                part = load_part_controller_config(default_controller="JOINT_POSITION")
+                old = config["body_parts"][arm]
+                if old.get("type") == "JOINT_POSITION":  # the robot's own stiffness (GR1: kp 1000), but
+                    part["kp"] = old.get("kp", part.get("kp"))  # critically damped: GR1's kd 200 is ~4x that
+                part.update(input_type="absolute", interpolation=None)  # and tracked 22 % of a step's goal
+                part["gripper"] = old.get("gripper", {"type": "GRIP"})
+                config["body_parts"][arm] = part
+        return config
     for arm in ("right", "left"):
         if arm in config["body_parts"]:
             part = load_part_controller_config(default_controller=controller)
@@ -536,6 +566,9 @@ def make_robosuite_env(
     env_configuration: str | None = None,
     object_obs: bool = True,
     hard_reset: bool = False,
+    init_qpos: Sequence[Sequence[float] | None] | None = None,
+    base_offset: Sequence[Sequence[float] | None] | None = None,
+    object_rotation: Sequence[float] | None = None,
     seed: int | None = None,
     device: Any = "cpu",
 ) -> RobosuiteEnv:
@@ -550,7 +583,8 @@ def make_robosuite_env(
         controller: the arm part-controller of every arm, one of
             ``robosuite.ALL_PART_CONTROLLERS`` (``"OSC_POSE"``: 6-dim delta pose in the robot
             base frame, scaled to 5 cm and 0.5 rad per step, then 1 gripper entry, -1 open,
-            +1 close).
+            +1 close), or ``"MINK_IK"``: the same delta-pose action, turned into the arms'
+            joint targets by mink IK (:mod:`robozoo.envs.mink_arms`; the humanoid GR1's arms).
         reward_shaping: robosuite's dense reward; sparse (success only) by default.
         sparse: the option name every robozoo family shares; when given it sets
             ``reward_shaping = not sparse``.
@@ -562,6 +596,16 @@ def make_robosuite_env(
         env_configuration: two-arm tasks with two robots: ``"opposed"`` (robosuite's
             default) or ``"parallel"``.
         object_obs: include robosuite's ``object-state`` in ``observation``.
+        init_qpos: one joint configuration (or ``None``: the robot's own) per robot, where each
+            reset puts it (before robosuite's initialization noise). DexMimicGen's
+            PandaDexRH/LH TwoArmLift starts the hands 12 cm higher than robosuite's Panda pose,
+            whose long fingers would hang inside the pot's handles.
+        base_offset: one world-frame shift (m, or ``None``) per fixed-base robot, applied to its
+            base body once the model is built. robosuite places GR1ArmsOnly 55 cm behind
+            TwoArmLift's pot, out of its hands' reach; DexMimicGen's GR1 tasks stand it closer.
+        object_rotation: ``(low, high)`` yaw range (rad) of robosuite's placement sampler for the
+            task's objects (TwoArmLift's pot: ``(2π/3, 4π/3)``). With GR1 in front of the pot the
+            handles must face its hands: DexMimicGen's GR1 lift turns the pot little.
         hard_reset: rebuild the MuJoCo model at every reset as robosuite does by default
             (slow; re-draws model-level randomness such as Lift's cube size). Off by default:
             the model is built once, from ``seed``.
@@ -627,10 +671,10 @@ def make_robosuite_env(
                 f"env_configuration only applies to two-arm tasks (TwoArm*); {name!r} got {env_configuration!r}: "
                 "leave it None"
             )
-    if controller not in robosuite.ALL_PART_CONTROLLERS:
+    if controller not in robosuite.ALL_PART_CONTROLLERS and controller != "MINK_IK":
         raise EnvOptionError(
             f"unknown arm controller {controller!r}: expected one of {list(robosuite.ALL_PART_CONTROLLERS)} "
-            "(robosuite part-controller names)"
+            "(robosuite part-controller names) or 'MINK_IK' (robozoo's delta-pose IK, for humanoid arms)"
         )
     if controller in BROKEN_CONTROLLERS:
         working = [c for c in robosuite.ALL_PART_CONTROLLERS if c not in BROKEN_CONTROLLERS]
@@ -668,6 +712,47 @@ def make_robosuite_env(
             f"robosuite.make({name!r}) rejected the options (robots={robot_list}, controller={controller!r}, "
             f"env_configuration={env_configuration!r}): {type(err).__name__}: {err}"
         ) from err
+    if init_qpos is not None:
+        if len(init_qpos) != len(rs_env.robots):
+            raise EnvOptionError(f"init_qpos gives {len(init_qpos)} configuration(s) for {len(rs_env.robots)} robot(s) "
+                                 f"{robot_list}: give one per robot (None keeps a robot's own)")
+        for robot, q in zip(rs_env.robots, init_qpos):
+            if q is None:
+                continue
+            n = len(robot.init_qpos)
+            if len(q) != n or not np.isfinite(np.asarray(q, dtype=float)).all():
+                raise EnvOptionError(f"init_qpos for {robot.name} must be {n} finite joint angles, got {list(q)}")
+            robot.init_qpos = np.asarray(q, dtype=float)  # read by every robot.reset()
+        init_qpos = [None if q is None else [float(v) for v in q] for q in init_qpos]
+    if base_offset is not None:
+        if len(base_offset) != len(rs_env.robots):
+            raise EnvOptionError(f"base_offset gives {len(base_offset)} shift(s) for {len(rs_env.robots)} robot(s) "
+                                 f"{robot_list}: give one per robot (None keeps a robot where robosuite puts it)")
+        if hard_reset:
+            raise EnvOptionError("base_offset moves the built model's bodies, which hard_reset=True rebuilds every "
+                                 "reset: use one or the other")
+        model = rs_env.sim.model
+        for robot, shift in zip(rs_env.robots, base_offset):
+            if shift is None:
+                continue
+            if len(shift) != 3 or not np.isfinite(np.asarray(shift, dtype=float)).all():
+                raise EnvOptionError(f"base_offset for {robot.name} must be 3 finite numbers (m), got {list(shift)}")
+            body = model.body_name2id(robot.robot_model.root_body)
+            if model.body_parentid[body] != 0:
+                raise EnvOptionError(f"base_offset: {robot.name}'s base is not attached to the world")
+            model.body_pos[body] += np.asarray(shift, dtype=float)
+        rs_env.sim.forward()
+        base_offset = [None if v is None else [float(x) for x in v] for v in base_offset]
+    if object_rotation is not None:
+        sampler = getattr(rs_env, "placement_initializer", None)
+        if sampler is None or not hasattr(sampler, "rotation"):
+            raise EnvOptionError(f"object_rotation: {name!r} has no placement sampler with a rotation range")
+        lo, hi = (float(v) for v in object_rotation)
+        if not (np.isfinite([lo, hi]).all() and lo <= hi):
+            raise EnvOptionError(f"object_rotation must be (low, high) finite radians with low <= high, got "
+                                 f"{list(object_rotation)}")
+        sampler.rotation = (lo, hi)  # read by every reset's placement
+        object_rotation = [lo, hi]
     unknown_cams = [c for c in cams if c not in rs_env.sim.model.camera_names]
     if camera_obs and unknown_cams:
         raise EnvOptionError(
@@ -689,11 +774,23 @@ def make_robosuite_env(
         hard_reset=hard_reset,
         seed=seed,
     )
+    if init_qpos is not None:
+        options["init_qpos"] = init_qpos
+    if base_offset is not None:
+        options["base_offset"] = base_offset
+    if object_rotation is not None:
+        options["object_rotation"] = object_rotation
     if str(device) != "cpu":
         options["device"] = str(device)
+    ik = None
+    if controller == "MINK_IK":
+        from .mink_arms import MinkArms
+
+        ik = MinkArms(rs_env)
     return RobosuiteEnv(
         rs_env,
         name,
+        ik=ik,
         horizon=horizon,
         object_obs=object_obs,
         camera_names=cams if camera_obs else (),

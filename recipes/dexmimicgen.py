@@ -30,7 +30,7 @@ class Config(RunConfig):
     """Generate two-arm demos with DexMimicGen from a few scripted source demos."""
 
     task: str = "TwoArmLift"
-    """robosuite two-arm task with a built-in multi-arm spec"""
+    """a built-in multi-arm spec: TwoArmLift, TwoArmLiftDex (dexterous hands), TwoArmHandover"""
     sources: str = "10"
     """source demos: a number of scripted demos to record, or a path to an HDF5 file with datagen info"""
     generate: int = 100
@@ -66,13 +66,14 @@ def main(cfg: Config) -> dict:
                           ordering=cfg.ordering)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
     path = sources_file(cfg.sources, spec, out, horizon=cfg.horizon, seed=cfg.seed)
-    stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
+    env_kwargs = {**spec.env_kwargs, "horizon": cfg.horizon}
+    stats = generate(path, cfg.generate, out, spec, env_kwargs=env_kwargs, workers=cfg.workers,
                      backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
                      progress=progress_logger(run, cfg.generate), guarantee=not cfg.smoke)
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
     if cfg.video and stats["successes"]:  # one generated demo, re-rendered from its states
         episode = read_demos(out / "demo.hdf5", demos=["demo_0"])[0][0]
-        summary["video"] = str(write_demo_video(make_env(spec.env, horizon=cfg.horizon), episode, out / "demo_0.mp4"))
+        summary["video"] = str(write_demo_video(make_env(spec.env, **env_kwargs), episode, out / "demo_0.mp4"))
     run.finish(summary)
     print(f"{cfg.method} on {spec.env}: {stats['successes']} successes in {stats['attempts']} attempts "
           f"(generation rate {stats['generation_rate']:.1%}), {stats['wall_s']:.0f} s, "

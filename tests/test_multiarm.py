@@ -123,23 +123,26 @@ class _KinematicTwoArms:
             self.eef[k, :3, 3] += cf.R @ a[p0:p0 + 3] * cf.pos_scale  # a_pos is R_b^T dp / s_pos
 
 
-def test_the_policy_runs_coordinated_segments_to_a_common_end_and_copies_grippers_bit_equal():
+@pytest.mark.parametrize("fingers", [1, 6])  # a parallel gripper; a dexterous hand's 6 finger commands
+def test_the_policy_runs_coordinated_segments_to_a_common_end_and_copies_grippers_bit_equal(fingers):
     import numpy as np
 
     from robozoo.collectors.mimicgen.multiarm import MultiArmPolicy
     from robozoo.collectors.mimicgen.source import SourceDemo
 
-    frames = [dict(pose=[0, 6], gripper=[6, 7], base_rotation=[[0, -1, 0], [1, 0, 0], [0, 0, 1]], pos_scale=0.05,
+    F = fingers
+    frames = [dict(pose=[0, 6], gripper=[6, 6 + F], base_rotation=[[0, -1, 0], [1, 0, 0], [0, 0, 1]], pos_scale=0.05,
                    rot_scale=0.5),
-              dict(pose=[7, 13], gripper=[13, 14], base_rotation=[[0, 1, 0], [-1, 0, 0], [0, 0, 1]], pos_scale=0.05,
-                   rot_scale=0.5)]
-    T = 30
+              dict(pose=[6 + F, 12 + F], gripper=[12 + F, 12 + 2 * F], base_rotation=[[0, 1, 0], [-1, 0, 0], [0, 0, 1]],
+                   pos_scale=0.05, rot_scale=0.5)]
+    T, A = 30, 12 + 2 * F
     target = np.tile(np.eye(4), (T, 2, 1, 1))
     target[:, 0, 0, 3] = np.linspace(0, 0.3, T)  # arm 0 moves along +x, arm 1 along +y, 1 cm a step
     target[:, 1, 1, 3] = np.linspace(0, 0.3, T)
-    grip = np.stack([np.sin(np.arange(T))[:, None], np.cos(np.arange(T))[:, None]], 1)  # distinct values
+    phase = np.arange(T)[:, None] + 0.37 * np.arange(F)[None]  # distinct values per step and finger
+    grip = np.stack([np.sin(phase), np.cos(phase)], 1)  # [T, 2 arms, F]
     src = SourceDemo("demo_0", target.copy(), target, np.tile(np.eye(4), (T, 1, 1, 1)), grip, np.zeros(1),
-                     np.zeros((T, 14)), np.zeros(2, int))
+                     np.zeros((T, A)), np.zeros(2, int))
     quiet = dict(action_noise=0.0, num_interpolation_steps=0)
     arm0 = (Subtask("obj", "s0", **quiet), Subtask("obj", **quiet))
     arm1 = (Subtask("obj", "s1", **quiet), Subtask("obj", **quiet))
@@ -148,24 +151,25 @@ def test_the_policy_runs_coordinated_segments_to_a_common_end_and_copies_gripper
     for ends in ([10, T], [20, T]):  # arm 0's first subtask ends at 10, arm 1's at 20
         views.append([SourceDemo(**{**src.__dict__, "ends": np.array(ends)})])
     env = _KinematicTwoArms(frames, np.eye(4))
-    policy = MultiArmPolicy(views, spec, ["obj"], frames, 14, np.random.default_rng(0))
+    policy = MultiArmPolicy(views, spec, ["obj"], frames, A, np.random.default_rng(0))
     grips, steps = [], 0
     while not policy.finished and steps < 100:
         td = policy(env.td())
-        grips.append(td["action"][[6, 13]].double().numpy())
+        a = td["action"].double().numpy()
+        grips.append(np.stack([a[6:6 + F], a[12 + F:12 + 2 * F]]))
         env.step(td["action"])
         steps += 1
     # arm 0 is ready at 10 and waits for arm 1 (ready at 20); the pair starts at 20, arm 0's 20-step lift
     # first, arm 1's 10-step one padded by 10 holds: both end on step 40
     assert steps == 40
-    grips = np.array(grips)
+    grips = np.array(grips)  # [steps, 2 arms, F]
     f32 = lambda x: np.asarray(x, dtype=np.float32)  # noqa: E731
-    np.testing.assert_array_equal(grips[:10, 0], f32(grip[:10, 0, 0]))  # copied from the source, bit for bit
-    np.testing.assert_array_equal(grips[10:20, 0], f32(grip[9, 0, 0]))  # holding while it waits
-    np.testing.assert_array_equal(grips[20:, 0], f32(grip[10:, 0, 0]))
-    np.testing.assert_array_equal(grips[:20, 1], f32(grip[:20, 1, 0]))
-    np.testing.assert_array_equal(grips[20:30, 1], f32(grip[19, 1, 0]))  # the padding holds
-    np.testing.assert_array_equal(grips[30:, 1], f32(grip[20:, 1, 0]))
+    np.testing.assert_array_equal(grips[:10, 0], f32(grip[:10, 0]))  # every finger copied from the source, bit for bit
+    np.testing.assert_array_equal(grips[10:20, 0], np.broadcast_to(f32(grip[9, 0]), (10, F)))  # holding while it waits
+    np.testing.assert_array_equal(grips[20:, 0], f32(grip[10:, 0]))
+    np.testing.assert_array_equal(grips[:20, 1], f32(grip[:20, 1]))
+    np.testing.assert_array_equal(grips[20:30, 1], np.broadcast_to(f32(grip[19, 1]), (10, F)))  # the padding holds
+    np.testing.assert_array_equal(grips[30:, 1], f32(grip[20:, 1]))
     np.testing.assert_allclose(env.eef[:, :3, 3], target[-1][:, :3, 3], atol=1e-6)  # per-arm frames: both arrive
 
 

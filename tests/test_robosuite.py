@@ -165,11 +165,62 @@ def test_two_arm_task_exposes_both_arms(two_arm_lift):
         ("robosuite:TwoArmLift", {"env_configuration": "sideways"}, r"must be 'opposed', 'parallel' or None"),
         ("robosuite:Lift", {"horizon": 0}, r"horizon must be a positive integer, got 0"),
         ("robosuite:Lift", {"fps": 10}, r"unknown option\(s\) \['fps'\].*'controller'"),
+        ("robosuite:Lift", {"init_qpos": [[0.0] * 7, None]}, r"init_qpos gives 2 configuration\(s\) for 1 robot"),
+        ("robosuite:Lift", {"init_qpos": [[0.0] * 6]}, r"init_qpos for Panda must be 7 finite joint angles"),
+        ("robosuite:Lift", {"base_offset": [[0.1, 0.0]]}, r"base_offset for Panda must be 3 finite numbers"),
+        ("robosuite:Lift", {"base_offset": [[0.1, 0, 0]], "hard_reset": True}, r"hard_reset=True rebuilds"),
+        ("robosuite:Lift", {"object_rotation": [1.0, 0.0]}, r"object_rotation must be \(low, high\).*low <= high"),
     ],
 )
 def test_error_messages(spec, options, message):
     with pytest.raises(EnvOptionError, match=message):
         make_env(spec, **options)
+
+
+def test_start_pose_base_offset_and_object_rotation_take_effect_at_every_reset():
+    q = [0.0, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785]
+    env = make_env("robosuite:Lift", init_qpos=[q], base_offset=[[0.05, 0.0, 0.0]], object_rotation=[0.3, 0.3], seed=0)
+    rs = env.robosuite_env
+    base = rs.sim.data.body_xpos[rs.sim.model.body_name2id(rs.robots[0].robot_model.root_body)].copy()
+    plain = make_env("robosuite:Lift", seed=0).robosuite_env
+    base0 = plain.sim.data.body_xpos[plain.sim.model.body_name2id(plain.robots[0].robot_model.root_body)]
+    np.testing.assert_allclose(base - base0, [0.05, 0.0, 0.0], atol=1e-9)
+    for _ in range(2):
+        td = env.reset()
+        joints = rs.sim.data.qpos[rs.robots[0]._ref_joint_pos_indexes]
+        assert np.abs(joints - q).max() < 0.05  # robosuite's initialization noise is 0.02 rad
+        R = td["object_poses"][0, :3, :3].double().numpy()
+        assert abs(np.arctan2(R[1, 0], R[0, 0]) - 0.3) < 1e-4  # the cube's yaw: the whole range is 0.3
+    assert env.env_args()["env_kwargs"]["init_qpos"] == [q]  # kept for the dataset's env_args
+
+
+def test_mink_ik_drives_humanoid_arms_with_osc_pose_deltas():
+    """GR1's arms by robozoo's mink IK: zero holds still, a servo on action_from_target converges, per-arm frames."""
+    from robozoo.collectors.mimicgen.poses import ControllerFrame, action_from_target
+
+    env = make_env("robosuite:TwoArmLift", robots="GR1ArmsOnly", controller="MINK_IK", horizon=40)
+    assert env.arm_names == ("robot0_right", "robot0_left") and env.action_spec.shape == torch.Size([24])
+    frames = env.controller_frames()
+    assert [f["pose"] for f in frames] == [[0, 6], [6, 12]] and [f["gripper"] for f in frames] == [[12, 18], [18, 24]]
+    check_env_specs(env)
+    td = env.reset()
+    start = td["eef_pose"].double().numpy()
+    for _ in range(10):
+        td["action"] = torch.zeros(24)
+        td = env.step(td)["next"]
+    assert np.abs(td["eef_pose"].double().numpy()[:, :3, 3] - start[:, :3, 3]).max() < 1e-3  # holds within 1 mm
+    goal = start.copy()
+    goal[0, :3, 3] += [0.05, 0.03, -0.08]  # the right hand 10 cm away, the left one stays
+    cf = [ControllerFrame.from_dict(f) for f in frames]
+    for _ in range(25):
+        eef = td["eef_pose"].double().numpy()
+        a = np.zeros(24)
+        for k in range(2):
+            a[6 * k:6 * k + 6] = np.clip(action_from_target(eef[k], goal[k], cf[k]), -1, 1)
+        td["action"] = torch.as_tensor(a, dtype=torch.float32)
+        td = env.step(td)["next"]
+    err = np.linalg.norm(td["eef_pose"].double().numpy()[:, :3, 3] - goal[:, :3, 3], axis=-1)
+    assert (err < 5e-3).all(), f"grip sites {err * 1000} mm from their goals"
 
 
 def test_camera_pixels():

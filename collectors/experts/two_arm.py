@@ -36,42 +36,79 @@ def _rz(yaw: float) -> np.ndarray:
 
 class TwoArmLiftExpert(TensorDictModuleBase):
     """See the module docstring. ``handles``: ``[2, 3]`` handle centres in the pot's frame;
-    ``frames``: the env's ``controller_frames()``."""
+    ``frames``: the env's ``controller_frames()``.
+
+    ``hand="parallel"`` (Panda gripper): fingers close across the bar. ``hand="dex"`` (the
+    Inspire hands of PandaDexRH/LH): a hook grasp — the hand hangs down outside the bar, palm
+    facing the pot, the bar at ``wrap`` in the grip-site frame (12.5 cm down the fingers, 2.5 cm
+    in front of the palm: inside the closed fingers' hook, measured on the model),
+    every finger commanded together (the generator replays them from the source unchanged).
+    ``bar_axes``: ``[2, 3]`` each bar's direction in the pot's frame (dex only). ``rest_z``: the
+    pot's height on the table; an arm that holds while the other has not grasped holds the
+    handle there (a closing hook raises the bar a little, and a hold that followed it would lift
+    one side of the pot alone).
+    """
 
     in_keys = ["eef_pose", "object_poses", "subtask_signals"]
     out_keys = ["action"]
 
     def __init__(self, handles: np.ndarray, frames: list[dict], *, hover: float = 0.08, funnel: float = 4.0,
-                 close_tol: float = 0.012, lift: float = 0.05, kp: float = 1.0):
+                 close_tol: float = 0.012, lift: float = 0.05, kp: float = 1.0, hand: str = "parallel",
+                 bar_axes: np.ndarray | None = None, wrap=(0.0, -0.125, 0.025), rest_z: float | None = None):
         super().__init__()
+        if hand not in ("parallel", "dex"):
+            raise ValueError(f"hand must be 'parallel' or 'dex', got {hand!r}")
+        if hand == "dex" and bar_axes is None:
+            raise ValueError("hand='dex' needs bar_axes (each handle bar's direction in the pot's frame)")
         self.handles = np.asarray(handles, dtype=np.float64)
         self.frames = [ControllerFrame.from_dict(f) for f in frames]
         self.slices = [(f["pose"], f["gripper"]) for f in frames]
         self.action_dim = max(f["gripper"][1] for f in frames)
         self.hover, self.funnel, self.close_tol, self.lift, self.kp = hover, funnel, close_tol, lift, kp
+        self.hand, self.wrap = hand, np.asarray(wrap, dtype=np.float64)
+        self.bar_axes = None if bar_axes is None else np.asarray(bar_axes, dtype=np.float64)
+        self.rest_z = rest_z
+
+    def _hand_rotation(self, k: int, eef: np.ndarray, pot: np.ndarray, handle: np.ndarray) -> np.ndarray:
+        if self.hand == "parallel":
+            # fingers across the bar: the closing axis (grip-site x) along the pot's y; of the two
+            # such hands (turned by pi), the one nearer the current orientation
+            yaw = np.arctan2(pot[1, 0], pot[0, 0]) + np.pi / 2
+            R = _rz(yaw) @ _DOWN
+            flipped = _rz(yaw + np.pi) @ _DOWN
+            return R if np.trace(R.T @ eef[:3, :3]) >= np.trace(flipped.T @ eef[:3, :3]) else flipped
+        # a hook grasp: the hand hangs down outside the bar (fingers, -y, down), palm (z) facing the
+        # pot across the bar, so the closing fingers curl under it; near the hands' start pose
+        bar = pot[:3, :3] @ self.bar_axes[k]
+        inward = np.cross([0.0, 0.0, 1.0], bar)
+        inward /= max(np.linalg.norm(inward), 1e-9)
+        if inward @ (pot[:3, 3] - handle) < 0:
+            inward = -inward
+        up = np.array([0.0, 0.0, 1.0])
+        return np.stack([np.cross(up, inward), up, inward], axis=1)
 
     def arm_target(self, k: int, eef: np.ndarray, pot: np.ndarray, grasped: np.ndarray) -> tuple[np.ndarray, float]:
         handle = pot[:3, :3] @ self.handles[k] + pot[:3, 3]
-        # fingers across the bar: the closing axis (grip-site x) along the pot's y; of the two
-        # such hands (turned by pi), the one nearer the current orientation
-        yaw = np.arctan2(pot[1, 0], pot[0, 0]) + np.pi / 2
-        R = _rz(yaw) @ _DOWN
-        if np.trace(R.T @ eef[:3, :3]) < np.trace((_rz(yaw + np.pi) @ _DOWN).T @ eef[:3, :3]):
-            R = _rz(yaw + np.pi) @ _DOWN
+        R = self._hand_rotation(k, eef, pot, handle)
+        grip = handle if self.hand == "parallel" else handle - R @ self.wrap  # where the grip site goes
         target = np.eye(4)
         target[:3, :3] = R
         if grasped.all():  # lift together
-            target[:3, 3] = handle + [0.0, 0.0, self.lift]
+            target[:3, 3] = grip + [0.0, 0.0, self.lift]
             return target, 1.0
         if grasped[k]:  # hold and wait for the other arm
-            target[:3, 3] = handle
+            target[:3, 3] = grip
+            if self.rest_z is not None:  # where the pot rests: a hold that follows a rising pot would lift it alone
+                target[2, 3] -= pot[2, 3] - self.rest_z
             return target, 1.0
-        xy = float(np.linalg.norm(eef[:2, 3] - handle[:2]))
-        dz = eef[2, 3] - handle[2]
+        xy = float(np.linalg.norm(eef[:2, 3] - grip[:2]))
+        dz = eef[2, 3] - grip[2]
         if xy < self.close_tol and abs(dz) < self.close_tol:
-            target[:3, 3] = handle
+            target[:3, 3] = grip
             return target, 1.0
-        target[:3, 3] = handle + [0.0, 0.0, min(self.hover, self.funnel * xy)]
+        target[:3, 3] = grip + [0.0, 0.0, min(self.hover, self.funnel * xy)]
+        if self.hand == "dex" and self.funnel * xy >= self.hover and dz < self.hover - 0.03:
+            target[:2, 3] = eef[:2, 3]  # the long fingers hang to the pot's rim at the start: up first, then over
         return target, -1.0
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -86,19 +123,35 @@ class TwoArmLiftExpert(TensorDictModuleBase):
         return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
 
 
-def make_two_arm_lift_expert(env) -> TwoArmLiftExpert:
-    """The expert for ``env`` (``robosuite:TwoArmLift``): handle centres read from the pot model once."""
+#: Where the bar sits in the grip-site frame for a hook grasp, per hand (found on the models: inside
+#: the closed fingers' hook, clear of the open fingers on the way down; the Fourier hand a little
+#: off-centre so its thumb misses the handle's side arm). Inspire: PandaDexRH/LH; Fourier: GR1.
+_HOOK = {"Inspire": (0.0, -0.125, 0.025), "Fourier": (-0.015, -0.105, 0.042)}
+
+
+def make_two_arm_lift_expert(env, **kwargs) -> TwoArmLiftExpert:
+    """The expert for ``env`` (``robosuite:TwoArmLift``): handle centres (and bar directions) read
+    from the pot model once; the dex wrap grasp when the arms carry dexterous hands (PandaDexRH/LH)."""
     rs = env.robosuite_env
     sim = rs.sim
     env.reset()
     pot = np.eye(4)
     bid = sim.model.body_name2id(rs.pot.root_body)
     pot[:3, :3], pot[:3, 3] = sim.data.body_xmat[bid].reshape(3, 3), sim.data.body_xpos[bid]
-    handles = []
+    handles, axes = [], []
     for geoms in (rs.pot.handle0_geoms, rs.pot.handle1_geoms):
-        p = sim.data.geom_xpos[sim.model.geom_name2id(geoms[0])]  # the bar's centre geom
-        handles.append(np.linalg.inv(pot) @ np.r_[p, 1.0])
-    return TwoArmLiftExpert(np.array(handles)[:, :3], env.controller_frames())
+        gid = sim.model.geom_name2id(geoms[0])  # the bar's centre geom, a box long along its x
+        handles.append(np.linalg.inv(pot) @ np.r_[sim.data.geom_xpos[gid], 1.0])
+        axes.append(pot[:3, :3].T @ sim.data.geom_xmat[gid].reshape(3, 3)[:, 0])
+    hands = [type(r.gripper[arm]).__name__ for r in rs.robots for arm in r.arms]
+    dex = any(r.gripper[arm].dof > 1 for r in rs.robots for arm in r.arms)
+    if dex:
+        kwargs.setdefault("hand", "dex")
+        kwargs.setdefault("wrap", _HOOK["Fourier" if all(h.startswith("Fourier") for h in hands) else "Inspire"])
+        kwargs.setdefault("hover", 0.12)
+        kwargs.setdefault("close_tol", 0.015)
+        kwargs.setdefault("rest_z", float(pot[2, 3]))
+    return TwoArmLiftExpert(np.array(handles)[:, :3], env.controller_frames(), bar_axes=np.array(axes), **kwargs)
 
 
 def _wrap(a: float) -> float:

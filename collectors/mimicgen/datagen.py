@@ -62,7 +62,7 @@ def sources_file(sources: str, spec, out: str | os.PathLike, *, horizon: int, se
 
     if not str(sources).isdigit():
         return Path(sources)
-    env = make_env(spec.env, horizon=horizon)
+    env = make_env(spec.env, horizon=horizon, **getattr(spec, "env_kwargs", {}))
     env.set_seed(seed)
     if isinstance(spec, MultiArmSpec):
         spec.check(env.object_names, env.subtask_names, len(env.arm_names))  # before any step

@@ -83,6 +83,8 @@ class MultiArmSpec:
         coordination, ordering: the constraints.
         select_src_per_arm: each arm picks its own source demo (default: one per attempt).
         select_src_per_subtask: a new pick for every subtask (coordinated pairs still share one).
+        env_kwargs: options of ``make_env(env, ...)`` the task needs (robots, their start pose),
+            used to record the sources; generation then rebuilds the env from the sources' file.
     """
 
     env: str
@@ -91,6 +93,7 @@ class MultiArmSpec:
     ordering: tuple[Ordering, ...] = ()
     select_src_per_arm: bool = False
     select_src_per_subtask: bool = False
+    env_kwargs: dict = dataclasses.field(default_factory=dict, hash=False)
 
     def __post_init__(self):
         self.arm_specs  # each arm's list is a valid single-arm spec
@@ -334,6 +337,12 @@ class MultiArmPolicy(TensorDictModuleBase):
 
 
 
+#: PandaDexRH/LH's start pose for TwoArmLift: robosuite's Panda pose with the hand 12 cm higher and
+#: turned the same (found by minimising the grip site's error from that goal by Nelder-Mead on the
+#: model), so the 15 cm fingers start clear of the pot's handles.
+_DEX_START = [0.0, -0.1346, 0.0, -2.6001, 0.0, 2.5951, 0.7854]
+
+
 def _nn(**kw) -> dict:
     return dict(selection="nearest_neighbor_object", nn_k=3, **kw)
 
@@ -346,6 +355,26 @@ MULTI_ARM_TASKS: dict[str, MultiArmSpec] = {
         ((Subtask("pot", "arm0_grasp_handle0", (5, 10), **_nn()), Subtask("pot")),
          (Subtask("pot", "arm1_grasp_handle1", (5, 10), **_nn()), Subtask("pot"))),
         coordination=(Coordination((0, 1), (1, 1), "transform"),),
+    ),
+    # the same with dexterous hands (robosuite-models' PandaDexRH / PandaDexLH: Panda arms with Inspire
+    # hands, 6 finger commands each, replayed from the source): each hand hooks its handle, then both lift
+    "TwoArmLiftDex": MultiArmSpec(
+        "robosuite:TwoArmLift",
+        ((Subtask("pot", "arm0_grasp_handle0", (5, 10), **_nn()), Subtask("pot")),
+         (Subtask("pot", "arm1_grasp_handle1", (5, 10), **_nn()), Subtask("pot"))),
+        coordination=(Coordination((0, 1), (1, 1), "transform"),),
+        env_kwargs=dict(robots=["PandaDexRH", "PandaDexLH"], init_qpos=[_DEX_START, _DEX_START]),
+    ),
+    # the humanoid: GR1 (arms only, Fourier hands) lifts the pot with both hands, arms by mink IK
+    # (envs/mink_arms.py says why not robosuite's WHOLE_BODY_IK), stood 20 cm closer than robosuite
+    # puts it and the pot turned at most 0.2 rad from facing it, so both handles are in reach
+    "TwoArmLiftGR1": MultiArmSpec(
+        "robosuite:TwoArmLift",
+        ((Subtask("pot", "arm0_grasp_handle0", (3, 6), **_nn()), Subtask("pot")),
+         (Subtask("pot", "arm1_grasp_handle1", (3, 6), **_nn()), Subtask("pot"))),
+        coordination=(Coordination((0, 1), (1, 1), "transform"),),
+        env_kwargs=dict(robots="GR1ArmsOnly", controller="MINK_IK", base_offset=[[0.2, 0.0, 0.0]],
+                        object_rotation=[np.pi - 0.2, np.pi + 0.2]),
     ),
     # arm 0 picks the hammer up (relative to the hammer) while arm 1 waits; the hand-over is a coordinated
     # pair replayed where it happened (arm 0 carries and holds, arm 1 comes in and grasps the handle: they
