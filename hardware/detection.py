@@ -60,8 +60,12 @@ class ColorDetector:
 
 
 def deproject(detection: Detection, depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray | None = None,
-              *, max_depth: float = 10.0) -> np.ndarray:
-    """The detection's 3-D position ``[3]`` (camera frame, or world with ``T_world_cam``)."""
+              *, max_depth: float = 10.0, behind: float = 0.0) -> np.ndarray:
+    """The detection's 3-D position ``[3]`` (camera frame, or world with ``T_world_cam``).
+
+    ``behind``: move the point this far further along its viewing ray — the camera sees an
+    object's near surface, so an object of known size has its centre about its half-size behind.
+    """
     mask = detection.mask & np.isfinite(depth) & (depth > 0) & (depth < max_depth)
     if not mask.any():
         raise HardwareError(f"deproject: the detection {detection.label!r} at {detection.box} has no valid depth "
@@ -70,6 +74,8 @@ def deproject(detection: Detection, depth: np.ndarray, K: np.ndarray, T_world_ca
     v, u = np.nonzero(detection.mask)
     ray = np.linalg.solve(K, np.array([u.mean() + 0.5, v.mean() + 0.5, 1.0]))
     p = z * ray
+    if behind:
+        p = p + behind * ray / np.linalg.norm(ray)
     if T_world_cam is None:
         return p
     return T_world_cam[:3, :3] @ p + T_world_cam[:3, 3]

@@ -1,8 +1,8 @@
 """MBRL for arm control (the M.Eng. thesis): a learned dynamics model + CMA-ES action search, optionally
 distilled into an actor network (MBRL+AN), compared with analytic IK.
 
-    python recipes/mbrl_arm.py [--task zoo:reach-2dof] [--model gp|nn|svr|kinematics|ik] [--planner cmaes|cem|mppi]
-        [--distill] [--noise 0.1] [--seed N] [--smoke] [--out DIR]
+    python recipes/mbrl_arm.py [--task zoo:reach-2dof|twin:braccio] [--camera sim|none] [--model gp|nn|svr|kinematics|ik]
+        [--planner cmaes|cem|mppi] [--distill] [--noise 0.1] [--seed N] [--smoke] [--out DIR]
 
 Random warm-up transitions → fit → plan / act / refit (:func:`robozoo.trainers.model_based_online`)
 → the final model plans on fresh test targets; ``--distill`` then evaluates an actor regressed on
@@ -36,7 +36,9 @@ class Config(RunConfig):
     """One MBRL run."""
 
     task: str = "zoo:reach-2dof"
-    """zoo:reach-2dof | zoo:reach-3dof | zoo:reach-4dof | zoo:place-2d"""
+    """zoo:reach-2dof | -3dof | -4dof | zoo:place-2d | twin:braccio (the Braccio's twin behind its driver) | real:braccio"""
+    camera: str = "sim"
+    """twin:braccio: sim (targets detected by its RGB-D camera) or none (true targets: privileged)"""
     model: Literal["gp", "nn", "svr", "kinematics", "ik"] = "gp"
     """dynamics model (ik: the analytic-IK controller, no model)"""
     distill: bool = False
@@ -79,8 +81,16 @@ SMOKE = dict(warmup=200, train_episodes=10, refit_every=400, gp_iterations=20, e
              distill_steps=500)
 
 
+def env_options(cfg: Config) -> dict:
+    """The zoo arms are batched, with simulated actuation noise; the Braccio is one arm (whole-degree servos)."""
+    hardware = {"twin": dict(camera=cfg.camera), "real": {}}.get(cfg.task.split(":")[0])
+    return dict(num_envs=cfg.num_envs, noise=cfg.noise) if hardware is None else dict(num_envs=1, **hardware)
+
+
 def make_model(cfg: Config, env):
     """The dynamics model on the joints and the action (with ``joint_limits``: :class:`JointLimitedDynamics`)."""
+    if cfg.model == "kinematics":  # the ideal model
+        return make_dynamics("kinematics", arm=env.arm, max_delta=env.max_delta)
     options = {"gp": {"iterations": cfg.gp_iterations, "seed": cfg.seed}, "svr": {}}.get(cfg.model, {"seed": cfg.seed})
     model = make_dynamics(cfg.model, input_dims=range(env.arm.dof), **options)
     return JointLimitedDynamics(model, env.arm.low, env.arm.high, env.max_delta) if cfg.joint_limits else model
@@ -91,21 +101,16 @@ def run(cfg: Config) -> dict:
     t_start = time.perf_counter()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    env, eval_env = (TransformedEnv(make_env(cfg.task, num_envs=cfg.num_envs, noise=cfg.noise), InitTracker())
-                     for _ in range(2))  # InitTracker: a held-action policy plans afresh at every episode start
-    env.set_seed(cfg.seed)
-    eval_env.set_seed(cfg.seed + 1)
+    # InitTracker: a held-action policy plans afresh at every episode start
+    env, eval_env = (TransformedEnv(make_env(cfg.task, **env_options(cfg)), InitTracker()) for _ in range(2))
+    env.set_seed(cfg.seed), eval_env.set_seed(cfg.seed + 1)
     result: dict = {"task": cfg.task, "model": cfg.model, "planner": cfg.search.planner, "distill": cfg.distill,
                     "noise": cfg.noise, "seed": cfg.seed, "fit_s": 0.0}
     if cfg.model == "ik":
         policy = TimedPolicy(make_ik_baseline(env))
     else:
-        if cfg.model == "kinematics":
-            model = make_dynamics("kinematics", arm=env.arm, max_delta=env.max_delta)
-            data, t0 = None, time.perf_counter()
-        else:
-            data = random_transitions(env, cfg.warmup, seed=cfg.seed).select(*MODEL_KEYS)
-            model, t0 = make_model(cfg, env), time.perf_counter()
+        data = None if cfg.model == "kinematics" else random_transitions(env, cfg.warmup, seed=cfg.seed).select(*MODEL_KEYS)
+        model, t0 = make_model(cfg, env), time.perf_counter()
         model.fit(data)
         result["fit_s"] = time.perf_counter() - t0
         acting, planner = make_arm_planner(env, DynamicsModelEnv.from_env(env, model), cfg.search, seed=cfg.seed)
@@ -116,16 +121,15 @@ def run(cfg: Config) -> dict:
             result.update(online, fit_s=result["fit_s"] + online["refit_s"], transitions=len(data))
         policy = TimedPolicy(acting)
     res = evaluate(eval_env, policy, cfg.eval_episodes)
+    result.update(getattr(eval_env.base_env, "camera_report", dict)())  # the twin: detected vs true targets
     result.update(success_rate=res["success_rate"], return_mean=res["return_mean"], length_mean=res["length_mean"],
                   plan_ms_per_action=policy.ms_per_action,
                   env_steps=(0 if cfg.model in ("ik", "kinematics") else cfg.warmup) + result.get("online_env_steps", 0))
     if cfg.distill:
         t0 = time.perf_counter()
-        dataset = collect_planner_dataset(env, planner, cfg.distill_episodes, reset_states=cfg.distill_resets,
-                                          acting=acting)
+        dataset = collect_planner_dataset(env, planner, cfg.distill_episodes, reset_states=cfg.distill_resets, acting=acting)
         fitted = distill_actor(dataset, steps=cfg.distill_steps, seed=cfg.seed)
-        actor = TimedPolicy(fitted.actor)
-        res = evaluate(eval_env, actor, cfg.eval_episodes)
+        res = evaluate(eval_env, actor := TimedPolicy(fitted.actor), cfg.eval_episodes)
         result.update(planner_success_rate=result["success_rate"], success_rate=res["success_rate"],
                       length_mean=res["length_mean"], distill_s=time.perf_counter() - t0, distill_pairs=len(dataset),
                       actor_ms_per_action=actor.ms_per_action, distill_val_mse=fitted.val_mse)
@@ -138,10 +142,7 @@ def run(cfg: Config) -> dict:
 def main(cfg: Config) -> dict:
     """One run (``--smoke``: a budget of seconds); returns the summary."""
     cfg = apply_smoke(cfg, SMOKE)  # the smoke budget, except where a flag was given explicitly
-    if not 0.0 <= cfg.noise <= 0.2:
-        raise ValueError(f"--noise must be in [0, 0.2] (a fraction of the commanded step), got {cfg.noise}")
-    result = run(cfg)
-    print(json.dumps(result, indent=2))
+    print(json.dumps(result := run(cfg), indent=2))  # (the env refuses a --noise outside [0, 0.2], naming the range)
     return result
 
 

@@ -239,3 +239,76 @@ def test_eye_to_hand_recovers_a_known_camera_pose():
     assert mm < 1 and deg < 0.1
     with pytest.raises(ValueError, match=">= 3 paired poses"):
         eye_to_hand(grippers[:2], boards[:2])
+
+
+@pytest.fixture(scope="module")
+def twin():
+    from robozoo.envs import make_env
+
+    env = make_env("twin:braccio", tolerance=0.02)
+    env.set_seed(0)
+    yield env
+    env.close()
+
+
+def test_the_twin_calibrates_its_camera_and_detects_the_object_in_3d(twin):
+    import numpy as np
+
+    from robozoo.hardware.calibration import pose_error
+
+    mm, deg = pose_error(twin.T_base_cam, twin.camera.T_world_cam)
+    assert mm <= 5 and deg <= 1  # T_base_cam from one view of the table's ChArUco board
+    errors = []
+    for _ in range(3):
+        td = twin.reset()
+        obs = td["observation"][0].double().numpy()
+        np.testing.assert_allclose(obs[7:], twin._target)  # the observed target is the detected one
+        errors.append(np.linalg.norm(obs[7:] - twin.twin.object_position))
+    assert max(errors) < 0.015, errors  # the thesis' camera: ~9.45 mm
+
+
+def test_the_twin_steps_through_the_driver_with_whole_degree_servos(twin):
+    import numpy as np
+    import torch
+
+    from robozoo.hardware.twin import servo_to_q
+
+    td = twin.reset()
+    q0 = td["observation"][0, :4].double().numpy()
+    n = len(twin._fake.received)
+    td["action"] = torch.tensor([[1.0, -0.5, 0.0, 0.25]])
+    out = twin.step(td)["next"]
+    q1 = out["observation"][0, :4].double().numpy()
+    sent = twin._fake.received[n:]
+    assert sent[0] == "R" and sent[1].startswith("M ")  # the safety layer reads the arm, then the move goes out
+    step = np.degrees(q1 - q0)
+    expected = np.degrees(np.clip(q0 + np.array([1.0, -0.5, 0.0, 0.25]) * 0.15, twin.arm.low, twin.arm.high) - q0)
+    assert np.abs(step - expected).max() <= 0.5 + 1e-9  # whole degrees: within half a degree of the command
+    np.testing.assert_allclose(servo_to_q(twin._angles), q1, atol=1e-6)
+    np.testing.assert_allclose(out["observation"][0, 4:7].double().numpy(), twin.twin.tip, atol=1e-6)  # FK = twin
+    with pytest.raises(ValueError, match="4 finite numbers"):
+        td["action"] = torch.tensor([[float("nan"), 0.0, 0.0, 0.0]])
+        twin.step(td)
+    assert len(twin._fake.received) == n + 2  # the NaN command never reached the board
+
+
+def test_analytic_ik_reaches_detected_objects_on_the_twin():
+    from robozoo.recipes.mbrl_arm import Config, main
+
+    result = main(Config(task="twin:braccio", model="ik", eval_episodes=5, smoke=True))
+    assert result["success_rate"] >= 0.8 and result["detection_error_mm_max"] < 15
+
+
+def test_braccio_env_bad_options():
+    from robozoo.envs import EnvOptionError, make_env
+
+    with pytest.raises(HardwareError, match="cannot open serial port '/dev/nonexistent'"):
+        make_env("real:braccio", port="/dev/nonexistent", target=(0.0, 0.25, 0.02))
+    with pytest.raises(EnvOptionError, match="give target"):
+        make_env("real:braccio", port="/dev/nonexistent")
+    with pytest.raises(EnvOptionError, match="needs calibration=PATH"):
+        make_env("real:braccio", camera="oakd")
+    with pytest.raises(EnvOptionError, match="camera must be one of"):
+        make_env("twin:braccio", camera="kinect")
+    with pytest.raises(EnvOptionError, match="one arm: num_envs must be 1"):
+        make_env("twin:braccio", camera="none", num_envs=4)
