@@ -2,6 +2,7 @@
 
     python benchmarks/experts.py [--episodes 50] [--seed 0] [--only zoo:reach-2dof ...]
     python benchmarks/experts.py --only none --tabletop 8 --episodes 2   # every zoo:tabletop task (MT3's family)
+    python benchmarks/experts.py --only TwoArmLiftDex TwoArmLiftGR1       # DexMimicGen's hand / humanoid variants
 
 Episode success = ``success`` true at some step (robomimic's convention).
 """
@@ -35,6 +36,14 @@ TASKS = {
 }
 
 
+def _variants() -> dict:
+    """DexMimicGen's robot variants of a task (their specs' env options): label -> (spec, options)."""
+    from robozoo.collectors.mimicgen import MULTI_ARM_TASKS
+
+    return {name: (s.env, {**s.env_kwargs, "horizon": 200}) for name, s in MULTI_ARM_TASKS.items()
+            if s.env_kwargs}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=50)
@@ -43,14 +52,14 @@ def main(argv=None) -> dict:
     p.add_argument("--tabletop", type=int, default=0, help="also every zoo:tabletop task on this many instances per class")
     args = p.parse_args(argv)
     results = {}
-    for spec, options in TASKS.items():
-        if args.only and spec not in args.only or spec not in EXPERTS:
+    for label, (spec, options) in ({k: (k, v) for k, v in TASKS.items()} | _variants()).items():
+        if args.only and label not in args.only or spec not in EXPERTS:
             continue
         env = make_env(spec, **options)
         env.set_seed(args.seed)
         t0 = time.perf_counter()
         res = evaluate(env, make_expert(env), args.episodes)
-        results[spec] = {
+        results[label] = {
             "success_rate": res["success_rate"], "return_mean": round(res["return_mean"], 3),
             "length_mean": res["length_mean"], "episodes": res["episodes"], "seed": args.seed,
             "wall_s": round(time.perf_counter() - t0, 1),

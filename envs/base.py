@@ -31,6 +31,7 @@ attributes, written into demo files by :mod:`robozoo.replay.hdf5`.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Sequence
 
 import torch
@@ -118,6 +119,30 @@ class RobozooEnv(EnvBase):
         self.reward_spec = Unbounded(shape=(*B, 1), dtype=torch.float32)
         flag = lambda: Categorical(2, shape=(*B, 1), dtype=torch.bool)  # noqa: E731
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=B)
+
+    def check_action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The step's ``action``, checked against ``action_spec`` before anything moves.
+
+        Every family's ``_step`` calls it first: a wrong shape (a ``[1, A]`` action on an
+        unbatched env included) and a NaN/inf entry raise a ``ValueError`` naming what the env
+        expected, instead of a bare numpy error or a silently clipped NaN.
+        """
+        action = tensordict._get_str("action", None)
+        shape = self.__dict__.get("_action_shape")
+        if shape is None:  # EnvBase's action_spec lookup costs more than a zoo arm's step: once
+            shape = self.__dict__["_action_shape"] = self.action_spec.shape
+        if action is None:
+            raise ValueError(f"{self.spec}: the tensordict has no 'action'; expected shape {tuple(shape)}")
+        if action.shape != shape:
+            raise ValueError(f"{self.spec}: the action has shape {tuple(action.shape)}, expected {tuple(shape)} "
+                             f"(batch {tuple(self.batch_size)} + {tuple(shape[len(self.batch_size):])}); "
+                             "nothing was sent")
+        # the sum of the entries (in float64) is finite iff every entry is: cheaper than torch.isfinite
+        # at these sizes (a tensor op's dispatch is most of a zoo arm's step)
+        if action.is_floating_point() and not math.isfinite(sum(action.reshape(-1).tolist())):
+            raise ValueError(f"{self.spec}: the action has non-finite entries ({action.tolist()}): the policy "
+                             "produced NaN/inf (check its loss and observations); nothing was sent")
+        return action
 
     #: Set by subclasses whose ``_step`` returns every key in its spec's shape (so EnvBase's
     #: per-step processing has nothing to do): :meth:`step_and_maybe_reset` then takes the lean

@@ -295,6 +295,7 @@ class DMCEnv(RobozooEnv):
         return self._emit(rows, with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self.check_action(tensordict)
         if self.num_envs is not None:
             return self._step_batched(tensordict)
         action = tensordict.get("action")

@@ -246,7 +246,7 @@ class KinovaReachEnv(RobozooEnv):
         return self._wrap(self._observe(), reward=None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").detach().cpu().numpy()
+        action = self.check_action(tensordict).detach().cpu().numpy()
         if self.discrete:
             delta = DIRECTIONS[int(np.argmax(action))] * self.step_size
         else:

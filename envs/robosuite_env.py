@@ -330,7 +330,7 @@ class RobosuiteEnv(RobozooEnv):
         return self._observe(obs, reward=None, terminated=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action")
+        action = self.check_action(tensordict)
         action = (action if self._on_cpu else action.cpu()).numpy()
         if self._ik is not None:
             action = self._ik.to_robosuite(action, self._sim.data)

@@ -338,7 +338,7 @@ class TabletopEnv(RobozooEnv):
         return self._wrap(reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = np.clip(tensordict.get("action").detach().cpu().numpy().astype(np.float64), -1.0, 1.0)
+        a = np.clip(self.check_action(tensordict).detach().cpu().numpy().astype(np.float64), -1.0, 1.0)
         self._cmd_pos = np.clip(self._cmd_pos + a[:3] * POS_SCALE, *WORKSPACE)
         self._cmd_yaw = _wrap(self._cmd_yaw + a[3] * YAW_SCALE)
         self._grip = 1.0 if a[4] > 0 else -1.0

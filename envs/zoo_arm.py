@@ -534,6 +534,7 @@ class ZooReachEnv(RobozooEnv):
         return self.arm._fk_rows(self._rng.uniform(self._low, self._high, size=(k, self.arm.dof)))[:, :3, 3]
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self.check_action(tensordict)
         if self._data1 is not None and self.noise == 0:
             return self._step_one(tensordict)
         n = self.arm.dof

@@ -165,10 +165,7 @@ class BraccioReachEnv(RobozooEnv):
         return self._observe(reward=None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = tensordict.get("action").detach().cpu().double().numpy().reshape(-1)
-        if a.shape != (4,) or not np.isfinite(a).all():
-            raise ValueError(f"{self.spec}: the action must be 4 finite numbers (base, shoulder, elbow, wrist steps "
-                             f"in [-1, 1]), got {a.tolist()}; nothing was sent")
+        a = self.check_action(tensordict).detach().cpu().double().numpy().reshape(-1)  # base, shoulder, elbow, wrist
         q = servo_to_q(self._angles)
         q_cmd = np.clip(q + np.clip(a, -1.0, 1.0) * self.max_delta, self.arm.low, self.arm.high)
         self._move({**self._angles, **q_to_servo(q_cmd)})

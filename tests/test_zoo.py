@@ -147,7 +147,7 @@ def test_bad_options_name_valid_choices():
         make_env("zoo:reach-2dof", noise=0.5)
     with pytest.raises(EnvOptionError, match=r"unknown option\(s\) \['nois'\].*'noise'"):
         make_env("zoo:reach-2dof", nois=0.1)
-    with pytest.raises(EnvOptionError, match=r"family one of \['dmc', 'robosuite', 'zoo'\]"):
+    with pytest.raises(EnvOptionError, match=r"family one of \['dmc', 'real', 'robosuite', 'twin', 'zoo'\]"):
         make_env("gym:reach")
     with pytest.raises(EnvOptionError, match="num_envs must be a positive int"):
         make_env("zoo:reach-2dof", num_envs=0)
