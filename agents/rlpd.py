@@ -169,7 +169,7 @@ class RLPDLoss(RobozooLoss):
         if self.reward_scale != 1.0 or self.reward_bias != 0.0:
             reward = self.reward_scale * reward + self.reward_bias  # r ← scale·r + bias (a shaping of the task, not of the data)
         terminated = self._read(td, ("next", k.terminated), (B, 1))
-        next_obs = self._read(td, ("next", k.observation))
+        next_obs = self._read(td, ("next", k.observation), (B, self.critic_network.observation_dim))
         with torch.no_grad():
             next_action, next_log_prob = self._policy(next_obs)  # ã' ~ π(·|s')
             members = random_subset(self.num_qs, self.num_min_qs, self.generator)  # Z ⊂ {1..E}, |Z| = Z
@@ -188,7 +188,9 @@ class RLPDLoss(RobozooLoss):
         """
         k = self.tensor_keys
         y = self.td_target(td)
-        q = self.critic_network(self._read(td, k.observation), self._read(td, k.action))  # [E, B, 1]
+        B, critic = td.batch_size[0], self.critic_network
+        obs, action = self._read(td, k.observation, (B, critic.observation_dim)), self._read(td, k.action, (B, critic.action_dim))
+        q = critic(obs, action)  # [E, B, 1]
         loss = (q - y).square().mean()  # mean over the E members and the batch, as ikostrikov/rlpd
         return TensorDict({"loss_critic": loss, "q_mean": q.detach().mean(), "target_mean": y.mean()}, [])
 
@@ -204,7 +206,7 @@ class RLPDLoss(RobozooLoss):
         Returns:
             a TensorDict with ``loss_actor`` and the detached ``entropy`` ``H = −mean log π``.
         """
-        obs = self._read(td, self.tensor_keys.observation)
+        obs = self._read(td, self.tensor_keys.observation, (td.batch_size[0], self.critic_network.observation_dim))
         action, log_prob = self._policy(obs)  # ã ~ π(·|s), reparameterised
         q = self.critic_network(obs, action, detach_params=True).mean(0)  # (1/E) Σ_i Q_θi(s, ã): the mean of ALL E critics
         loss = (self.alpha * log_prob - q).mean()  # α log π(ã|s) − Q̄(s, ã)

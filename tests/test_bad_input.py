@@ -44,3 +44,38 @@ def test_every_env_refuses_nan_and_misshaped_actions_before_stepping(spec, optio
         env.step(td)  # a good action still steps
     finally:
         env.close()
+
+
+def _rlpd_batch(width=3, nan_key=None):
+    from tensordict import TensorDict
+
+    td = TensorDict({"observation": torch.randn(5, width), "action": torch.rand(5, 2) * 2 - 1, "next": {
+        "observation": torch.randn(5, width), "reward": torch.randn(5, 1),
+        "terminated": torch.zeros(5, 1, dtype=torch.bool)}}, [5])
+    if nan_key is not None:
+        td[nan_key][2] = float("nan")
+    return td
+
+
+@pytest.mark.parametrize("nan_key", [("next", "reward"), "observation", ("next", "observation")])
+def test_a_nan_in_the_batch_stops_the_update_before_any_optimiser_step(nan_key):
+    from robozoo.agents import EnsembleCritic, RLPDLoss, make_actor
+    from robozoo.trainers import Updater
+
+    loss = RLPDLoss(make_actor(3, 2, hidden=(8,)), EnsembleCritic(3, 2, num_qs=4, hidden=8))
+    updater = Updater(loss, utd_ratio=2)
+    before = {k: v.clone() for k, v in loss.state_dict().items()}
+    with pytest.raises(ValueError, match=re.escape(f"the batch has non-finite values in [{str(nan_key)!r}]")):
+        updater.step(lambda: _rlpd_batch(nan_key=nan_key))
+    assert all(torch.equal(before[k], v) for k, v in loss.state_dict().items())  # nothing was stepped
+    assert updater.num_critic_steps == 0
+
+
+def test_a_wrong_observation_width_names_the_key_and_the_width():
+    from robozoo.agents import EnsembleCritic, RLPDLoss, make_actor
+
+    loss = RLPDLoss(make_actor(3, 2, hidden=(8,)), EnsembleCritic(3, 2, num_qs=4, hidden=8))
+    with pytest.raises(ValueError, match=re.escape("('next', 'observation') must have shape [5, 3], got [5, 4]")):
+        loss.critic_loss(_rlpd_batch(width=4))
+    with pytest.raises(ValueError, match=re.escape("'observation' must have shape [5, 3], got [5, 4]")):
+        loss.actor_loss(_rlpd_batch(width=4))

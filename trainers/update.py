@@ -116,6 +116,9 @@ class Updater:
         target_update_period: update the targets after every this many critic steps (1:
             Polyak after each, as SAC/RLPD/DDPG; DQN's hard copy every ``C`` steps is
             ``tau=1, target_update_period=C``).
+        check_finite: refuse a NaN/inf loss before any optimiser step, with a ValueError naming
+            the batch's non-finite entries (one host sync per step: ~10 µs against a ~20 ms
+            RLPD critic step).
         on_critic_step: ``f(batch, out)`` called after every critic step with the minibatch
             and the detached loss TensorDict (e.g. a prioritised buffer's priority update from
             ``out["td_error"]``); also an attribute, so a recipe can swap it between phases.
@@ -139,7 +142,7 @@ class Updater:
     def __init__(self, loss_module: RobozooLoss, *, utd_ratio: int = 20, tau: float = 0.005, lr: float = 3e-4,
                  critic_lr: float | None = None, actor_lr: float | None = None, alpha_lr: float | None = None,
                  adam_impl: AdamImpl = "fused", actor_every: int = 1, compile: bool = False,
-                 target_update_period: int = 1,
+                 target_update_period: int = 1, check_finite: bool = True,
                  on_critic_step: Callable[[TensorDictBase, TensorDictBase], None] | None = None) -> None:
         if not isinstance(loss_module, RobozooLoss):
             raise TypeError(f"Updater: {type(loss_module).__name__} is not a robozoo.agents.RobozooLoss; subclass it and "
@@ -151,6 +154,7 @@ class Updater:
             raise ValueError(f"Updater: tau must be in (0, 1], got {tau}")
         self.loss_module, self.utd_ratio, self.tau, self.actor_every = loss_module, utd_ratio, tau, actor_every
         self.target_update_period, self.on_critic_step = target_update_period, on_critic_step
+        self.check_finite = check_finite
         self.num_steps, self.num_critic_steps = 0, 0
         groups = loss_module.parameter_groups()
         if not groups["critic"]:
@@ -180,9 +184,16 @@ class Updater:
             sources += [x.data for x in s]
         return targets, sources
 
+    def _finite(self, loss: Tensor, td: TensorDictBase, what: str) -> None:
+        """Refuse a NaN/inf loss before any optimiser step (so the networks stay as they were), naming the
+        batch's non-finite entries; one host sync, outside the compiled losses. Every loss gets it here."""
+        if self.check_finite:
+            self.loss_module._check_finite(loss, td, what)
+
     def critic_step(self, td: TensorDictBase) -> TensorDictBase:
         """One critic gradient step on ``td``, the target update when due and the hook; returns the loss TensorDict (detached)."""
         out = self._critic_loss(td)
+        self._finite(out.get("loss_critic"), td, "the critic loss")
         self.critic_optimizer.zero_grad(set_to_none=True)
         out.get("loss_critic").backward()
         self.critic_optimizer.step()
@@ -197,6 +208,7 @@ class Updater:
     def actor_step(self, td: TensorDictBase) -> TensorDictBase:
         """One actor step, then one temperature step, on ``td``; returns the merged loss TensorDict (detached)."""
         out = self._actor_loss(td)
+        self._finite(out.get("loss_actor"), td, "the actor loss")
         self.actor_optimizer.zero_grad(set_to_none=True)
         out.get("loss_actor").backward()
         self.actor_optimizer.step()
