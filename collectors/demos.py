@@ -52,10 +52,13 @@ def collect_demos(
             kept.append(ep.steps)
             if len(kept) == n:
                 return kept
-    raise RuntimeError(
-        f"collect_demos kept {len(kept)}/{n} demos after {tried} episodes on {getattr(env, 'spec', env)} "
-        f"(success rate {len(kept) / max(tried, 1):.0%}): raise max_attempts or check the expert"
-    )
+    spec = getattr(env, "spec", env)
+    if only_success and not getattr(env, "has_success", True):
+        fix = f"{spec} has no success signal, so no episode counts as one: pass only_success=False to keep them all"
+    else:
+        fix = "raise max_attempts or check the expert"
+    raise RuntimeError(f"collect_demos kept {len(kept)}/{n} demos after {tried} episodes on {spec} "
+                       f"(success rate {len(kept) / max(tried, 1):.0%}): {fix}")
 
 
 def prior_demos(demos: str, make_task: Callable[[], EnvBase], out_dir: str | Path, *, seed: int = 0,

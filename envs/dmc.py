@@ -162,7 +162,7 @@ class DMCEnv(RobozooEnv):
             with_success = [f"dmc:{d}-{t}" for d in DOMAINS if DOMAINS[d].has_success for t in tasks[d]]
             raise EnvOptionError(
                 f"sparse=True needs a task with a success signal; 'dmc:{name}' has none. "
-                f"Tasks with one: {with_success}; or drop sparse=True"
+                f"Tasks with one: {with_success}; or drop sparse=True (the recipes' --no-sparse)"
             )
         super().__init__(device=device, batch_size=[] if num_envs is None else [num_envs])
         info = _info(domain, task)

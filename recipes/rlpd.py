@@ -64,8 +64,8 @@ class Config(OffPolicyConfig):
     """initial SAC temperature alpha (the reference code: 1.0)"""
     reward_scale: float = 1.0
     """the TD target uses reward_scale * r + reward_bias (on offline and online data alike)"""
-    reward_bias: float = -1.0
-    """see reward_scale; -1 turns a sparse 0/1 reward into -1 per step until success (0 for raw rewards)"""
+    reward_bias: float | None = None
+    """see reward_scale; default -1 with --sparse (a 0/1 reward becomes -1 per step until success), 0 otherwise"""
     total_env_steps: int = 4000
     warmup_steps: int = 100
     eval_every: int = 250
@@ -104,7 +104,8 @@ def make_agent(cfg: Config, env, obs_stats=None):
     critic = EnsembleCritic(obs_dim, env.action_spec.shape[-1], num_qs=cfg.num_qs, hidden=cfg.hidden,
                             depth=cfg.depth, layernorm=cfg.layernorm, obs_stats=obs_stats)
     loss = RLPDLoss(actor, critic, num_min_qs=cfg.num_min_qs, gamma=cfg.gamma, backup_entropy=cfg.backup_entropy,
-                    alpha_init=cfg.init_temperature, reward_scale=cfg.reward_scale, reward_bias=cfg.reward_bias)
+                    alpha_init=cfg.init_temperature, reward_scale=cfg.reward_scale,
+                    reward_bias=(-1.0 if cfg.sparse else 0.0) if cfg.reward_bias is None else cfg.reward_bias)
     return actor, loss, Updater(loss, utd_ratio=cfg.utd_ratio, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile)
 
 
@@ -113,8 +114,8 @@ def make_sampler(cfg: Config, offline, online):
     if cfg.seeded_buffer:
         seed_online_buffer(online, offline)
         return SymmetricSampler(None, online, batch_size=cfg.batch_size, offline_ratio=0.0)
-    return SymmetricSampler(offline if cfg.offline_ratio > 0 else None, online, batch_size=cfg.batch_size,
-                            offline_ratio=cfg.offline_ratio)
+    ratio = cfg.offline_ratio if offline is not None else 0.0  # --demos 0: no prior data, every row online
+    return SymmetricSampler(offline if ratio > 0 else None, online, batch_size=cfg.batch_size, offline_ratio=ratio)
 
 
 def main(cfg: Config) -> dict:

@@ -79,3 +79,28 @@ def test_a_wrong_observation_width_names_the_key_and_the_width():
         loss.critic_loss(_rlpd_batch(width=4))
     with pytest.raises(ValueError, match=re.escape("'observation' must have shape [5, 3], got [5, 4]")):
         loss.actor_loss(_rlpd_batch(width=4))
+
+
+def test_rlpd_without_prior_data_samples_online_only_and_dense_rewards_are_not_shifted():
+    from robozoo.recipes.rlpd import Config, make_agent, make_sampler
+    from robozoo.replay import make_online_buffer
+
+    env = make_env("zoo:reach-2dof")
+    online = make_online_buffer(100)
+    sampler = make_sampler(Config(demos="0"), None, online)  # --demos 0: SAC with RLPD's critic, no prior data
+    assert sampler.offline_ratio == 0.0
+    assert make_agent(Config(sparse=False), env)[1].reward_bias == 0.0  # a dense reward is left as it is
+    assert make_agent(Config(sparse=True), env)[1].reward_bias == -1.0  # 0/1 -> -1 per step until success
+    assert make_agent(Config(sparse=False, reward_bias=-0.5), env)[1].reward_bias == -0.5
+
+
+def test_demo_collection_on_a_task_without_success_names_only_success():
+    from robozoo.collectors import collect_demos
+
+    env = make_env("dmc:cheetah-run", max_steps=5)
+    with pytest.raises(RuntimeError, match="has no success signal.*only_success=False"):
+        collect_demos(env, lambda td: td.set("action", torch.zeros(env.action_spec.shape)), 1, max_attempts=2)
+    assert len(collect_demos(env, lambda td: td.set("action", torch.zeros(env.action_spec.shape)), 1,
+                             only_success=False)) == 1
+    with pytest.raises(Exception, match=r"--no-sparse"):
+        make_env("dmc:cheetah-run", sparse=True)
