@@ -15,6 +15,8 @@ share still fills it exactly.
 
 from __future__ import annotations
 
+import warnings
+
 import math
 from typing import Sequence
 
@@ -120,6 +122,12 @@ class SymmetricSampler:
                 raise ValueError("SymmetricSampler: the offline and online transitions share no key; write the same "
                                  f"keys to both (e.g. {['/'.join(k) for k in TRANSITION_KEYS]})")
             self.keys = sorted((k,) if isinstance(k, str) else tuple(k) for k in common)
+            dropped = sorted({"/".join((k,) if isinstance(k, str) else k) for p in parts for k in p.keys(True, True)}
+                             - {"/".join(k) for k in self.keys} - _BOOKKEEPING
+                             - {self.flag_key if isinstance(self.flag_key, str) else "/".join(self.flag_key)})
+            if dropped:  # said once, when the keys are settled: a key only one buffer has cannot be in a batch
+                warnings.warn(f"SymmetricSampler: {dropped} are in only one of the offline / online buffers and are "
+                              "left out of every batch; write them to both, or pass keys= to choose", stacklevel=2)
         parts = [p.select(*self.keys) for p in parts]
         batch = torch.cat(parts) if len(parts) > 1 else parts[0]
         batch.set(self.flag_key, self._flag.clone())
@@ -130,6 +138,10 @@ class SymmetricSampler:
     def __repr__(self) -> str:
         return (f"SymmetricSampler(batch_size={self.batch_size}, offline_ratio={self.offline_ratio}, "
                 f"n_offline={self.n_offline}, n_online={self.n_online})")
+
+
+#: the demo transitions' own bookkeeping (replay.offline), never expected in the online data
+_BOOKKEEPING = {"episode", "is_demo"}
 
 
 def make_online_buffer(capacity: int, *, batch_size: int | None = None, device: str | torch.device = "cpu") -> ReplayBuffer:

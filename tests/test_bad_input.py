@@ -104,3 +104,17 @@ def test_demo_collection_on_a_task_without_success_names_only_success():
                              only_success=False)) == 1
     with pytest.raises(Exception, match=r"--no-sparse"):
         make_env("dmc:cheetah-run", sparse=True)
+
+
+def test_a_key_only_one_buffer_has_is_named_not_dropped_silently():
+    from tensordict import TensorDict
+
+    from robozoo.replay import SymmetricSampler, make_online_buffer
+
+    offline, online = make_online_buffer(10), make_online_buffer(10)
+    offline.extend(TensorDict({"observation": torch.zeros(4, 2), "nstep": {"steps": torch.ones(4, 1)}}, [4]))
+    online.extend(TensorDict({"observation": torch.ones(4, 2)}, [4]))
+    sampler = SymmetricSampler(offline, online, batch_size=4)
+    with pytest.warns(UserWarning, match=r"\['nstep/steps'\] are in only one of the offline / online buffers"):
+        batch = sampler.sample()
+    assert sorted(batch.keys()) == ["is_demo", "observation"] and batch["is_demo"].sum() == 2
