@@ -112,10 +112,14 @@ class BraccioReachEnv(RobozooEnv):
                 self.twin.close()
         super().close(raise_if_closed=raise_if_closed)
 
-    def camera_report(self) -> dict[str, float]:
-        """On the twin with its camera: how far the detected targets were from the objects' true centres (mm)."""
+    def hardware_report(self) -> dict[str, float]:
+        """How far the detected targets were from the objects' true centres (mm, twin with camera), and how
+        many commands the safety layer clamped or refused."""
         e = self.detection_errors
-        return dict(detection_error_mm_mean=1000 * float(np.mean(e)), detection_error_mm_max=1000 * float(max(e))) if e else {}
+        out = {"safety_violations": len(self.robot.violations)}
+        if e:
+            out.update(detection_error_mm_mean=1000 * float(np.mean(e)), detection_error_mm_max=1000 * float(max(e)))
+        return out
 
     # -- the target ------------------------------------------------------------------------
     def _sample_object(self) -> np.ndarray:
