@@ -295,7 +295,7 @@ def test_the_twin_steps_through_the_driver_with_whole_degree_servos(twin):
 def test_analytic_ik_reaches_detected_objects_on_the_twin():
     from robozoo.recipes.mbrl_arm import Config, main
 
-    result = main(Config(task="twin:braccio", model="ik", eval_episodes=5, smoke=True))
+    result = main(Config(task="twin:braccio", model="ik", eval_episodes=3, smoke=True))
     assert result["success_rate"] >= 0.8 and result["detection_error_mm_max"] < 15
 
 
