@@ -199,7 +199,9 @@ class TwoArmHandoverExpert(TensorDictModuleBase):
         if xy < self.close_tol and abs(eef[2, 3] - point[2]) < self.close_tol:
             T[:3, 3] = point
             return T, 1.0
-        T[:3, 3] = point + [0.0, 0.0, min(self.hover, self.funnel * xy)]
+        # the funnel's height has a dead zone of half the closing tolerance: an arm that settles a few mm off
+        # in xy (arm 1 reaching across to a hammer held high) would otherwise hover a funnel-height above it
+        T[:3, 3] = point + [0.0, 0.0, min(self.hover, self.funnel * max(0.0, xy - 0.5 * self.close_tol))]
         return T, -1.0
 
     def targets(self, eef: np.ndarray, hammer: np.ndarray, grasp: np.ndarray) -> list[tuple[np.ndarray, float]]:
