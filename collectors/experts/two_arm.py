@@ -34,6 +34,15 @@ def _rz(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _funnel(xy: float, hover: float, slope: float, dead: float = 0.0) -> float:
+    """Height above the grasp point while approaching: ``slope × (xy − dead)`` up to ``hover``. The
+    Handover expert's dead zone (half its closing tolerance) is why its arm 1 closes: reaching across
+    to a hammer held high, it settles ~4 mm off in xy and would otherwise hover a funnel-height above
+    the handle (4 of 10 failures). The lift experts have none: with one, the dexterous-hand lift fell
+    from 10/10 to 13/20 (seed 0) — a hook closing 6 mm off the bar misses it."""
+    return min(hover, slope * max(0.0, xy - dead))
+
+
 class TwoArmLiftExpert(TensorDictModuleBase):
     """See the module docstring. ``handles``: ``[2, 3]`` handle centres in the pot's frame;
     ``frames``: the env's ``controller_frames()``.
@@ -106,7 +115,7 @@ class TwoArmLiftExpert(TensorDictModuleBase):
         if xy < self.close_tol and abs(dz) < self.close_tol:
             target[:3, 3] = grip
             return target, 1.0
-        target[:3, 3] = grip + [0.0, 0.0, min(self.hover, self.funnel * xy)]
+        target[:3, 3] = grip + [0.0, 0.0, _funnel(xy, self.hover, self.funnel)]
         if self.hand == "dex" and self.funnel * xy >= self.hover and dz < self.hover - 0.03:
             target[:2, 3] = eef[:2, 3]  # the long fingers hang to the pot's rim at the start: up first, then over
         return target, -1.0
@@ -199,9 +208,7 @@ class TwoArmHandoverExpert(TensorDictModuleBase):
         if xy < self.close_tol and abs(eef[2, 3] - point[2]) < self.close_tol:
             T[:3, 3] = point
             return T, 1.0
-        # the funnel's height has a dead zone of half the closing tolerance: an arm that settles a few mm off
-        # in xy (arm 1 reaching across to a hammer held high) would otherwise hover a funnel-height above it
-        T[:3, 3] = point + [0.0, 0.0, min(self.hover, self.funnel * max(0.0, xy - 0.5 * self.close_tol))]
+        T[:3, 3] = point + [0.0, 0.0, _funnel(xy, self.hover, self.funnel, 0.5 * self.close_tol)]
         return T, -1.0
 
     def targets(self, eef: np.ndarray, hammer: np.ndarray, grasp: np.ndarray) -> list[tuple[np.ndarray, float]]:
