@@ -38,8 +38,8 @@ def _funnel(xy: float, hover: float, slope: float, dead: float = 0.0) -> float:
     """Height above the grasp point while approaching: ``slope × (xy − dead)`` up to ``hover``. The
     Handover expert's dead zone (half its closing tolerance) is why its arm 1 closes: reaching across
     to a hammer held high, it settles ~4 mm off in xy and would otherwise hover a funnel-height above
-    the handle (4 of 10 failures). The lift experts have none: with one, the dexterous-hand lift fell
-    from 10/10 to 13/20 (seed 0) — a hook closing 6 mm off the bar misses it."""
+    the handle (4 of 10 failures). The lift experts have none: with one, the dexterous-hand lift got
+    13/20 (seed 0; 43/50 = 86 % without) — a hook closing 6 mm off the bar misses it."""
     return min(hover, slope * max(0.0, xy - dead))
 
 
