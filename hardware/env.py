@@ -26,6 +26,11 @@ The task is ``zoo:reach-4dof``'s, on the Braccio's joints (:data:`~.twin.BRACCIO
   calibration's ``T_base_cam``; then the arm moves to a random start. The twin's default
   calibration is measured, not given: one view of a ChArUco board lying on the table at a known
   place (``calibration="board"``); ``calibration="true"`` uses the simulator's camera pose.
+* **The point reached** is the pre-grasp point ``approach_height`` (6 cm) above the object's
+  centre: the tip over the object, clear of the table. A one-step planner heading straight for a
+  point on the table would press the tip into it, which the safety layer refuses (the tip stays
+  above 5 mm), and a refused command leaves the arm where it was — with a target at the object's
+  centre, MBRL(GPR) reached 6 % (docs/RESULTS.md).
 * **Reward** ``−‖tip − target‖`` (the target the agent sees); ``success`` is the tip within
   ``tolerance`` of the object's **true** position on the twin (of the target on the real arm,
   which has no ground truth); episodes end when the tip is within ``tolerance`` of the target
@@ -61,7 +66,8 @@ class BraccioReachEnv(RobozooEnv):
     def __init__(self, robot: SafeRobot, *, spec: str, camera: Any = None, T_base_cam: np.ndarray | None = None,
                  twin: BraccioTwin | None = None, fake: Any = None, target: Sequence[float] | None = None,
                  num_envs: int | None = 1, max_delta: float = 0.15, tolerance: float = 0.02, max_steps: int = 50,
-                 object_behind: float = 0.0, options: dict | None = None, device: Any = "cpu"):
+                 object_behind: float = 0.0, approach_height: float = 0.06, options: dict | None = None,
+                 device: Any = "cpu"):
         if num_envs not in (None, 1):
             raise EnvOptionError(f"{spec} is one arm: num_envs must be 1 or None, got {num_envs!r}")
         for opt, val in (("max_delta", max_delta), ("tolerance", tolerance), ("max_steps", max_steps)):
@@ -80,7 +86,7 @@ class BraccioReachEnv(RobozooEnv):
         self._true = np.zeros(3)
         self._t = 0
         self.detection_errors: list[float] = []  # |detected - true| per reset on the twin (m)
-        self.object_behind = float(object_behind)
+        self.object_behind, self.approach = float(object_behind), np.array([0.0, 0.0, float(approach_height)])
         self._build_specs(obs_dim=10, action_low=-1.0, action_high=1.0, action_dim=4, state_dim=9)
         self.robot.connect()
         if self.camera is not None:
@@ -160,6 +166,7 @@ class BraccioReachEnv(RobozooEnv):
             self._target = self._true.copy() if self._fixed_target is None else self._fixed_target.copy()
         if self.twin is None:
             self._true = self._target.copy()  # the real arm has no ground truth
+        self._target, self._true = self._target + self.approach, self._true + self.approach  # the pre-grasp point
         while True:  # a random start with the tip well above the table
             q = self._rng.uniform(self.arm.low, self.arm.high)
             if self.arm.fk(q)[2, 3] > 0.08:
@@ -215,7 +222,8 @@ def _check_camera(camera: str, kinds: Sequence[str], spec: str) -> None:
 
 
 def make_twin_env(name: str, *, camera: str = "sim", calibration: str = "board", depth_noise: float = 0.0,
-                  centre: bool = True, num_envs: int | None = 1, max_delta: float = 0.15, tolerance: float = 0.02, max_steps: int = 50,
+                  centre: bool = True, approach_height: float = 0.06, num_envs: int | None = 1,
+                  max_delta: float = 0.15, tolerance: float = 0.02, max_steps: int = 50,
                   step_delay: int = 10, time_scale: float = 0.02, device: Any = "cpu") -> BraccioReachEnv:
     """``twin:braccio`` (see the module docstring).
 
@@ -237,7 +245,8 @@ def make_twin_env(name: str, *, camera: str = "sim", calibration: str = "board",
         raise EnvOptionError(f"{spec}: calibration must be 'board' or 'true', got {calibration!r}")
     if not 0.0 <= depth_noise <= 0.05:
         raise EnvOptionError(f"{spec}: depth_noise is the depth's σ at 1 m in metres, in [0, 0.05], got {depth_noise}")
-    options = dict(camera=camera, calibration=calibration, depth_noise=depth_noise, centre=centre, num_envs=num_envs,
+    options = dict(camera=camera, calibration=calibration, depth_noise=depth_noise, centre=centre,
+                   approach_height=approach_height, num_envs=num_envs,
                    max_delta=max_delta, tolerance=tolerance, max_steps=max_steps, step_delay=step_delay,
                    time_scale=time_scale)
     board = None
@@ -255,7 +264,8 @@ def make_twin_env(name: str, *, camera: str = "sim", calibration: str = "board",
     try:
         robot = _safe(BraccioRobot(fake.port, step_delay=step_delay, timeout=2.0))
         return BraccioReachEnv(robot, spec=spec, camera=cam, T_base_cam=T_base_cam, twin=twin, fake=fake,
-                               object_behind=twin.object_size if centre else 0.0, num_envs=num_envs, max_delta=max_delta, tolerance=tolerance, max_steps=max_steps,
+                               object_behind=twin.object_size if centre else 0.0, approach_height=approach_height,
+                               num_envs=num_envs, max_delta=max_delta, tolerance=tolerance, max_steps=max_steps,
                                options=options, device=device)
     except Exception:
         fake.close()
@@ -278,7 +288,8 @@ def twin_calibration(twin: BraccioTwin, camera, board) -> np.ndarray:
 
 
 def make_real_env(name: str, *, port: str = "/dev/ttyACM0", camera: str = "none", calibration: str | None = None,
-                  target: Sequence[float] | None = None, num_envs: int | None = 1, max_delta: float = 0.15,
+                  target: Sequence[float] | None = None, approach_height: float = 0.06, num_envs: int | None = 1,
+                  max_delta: float = 0.15,
                   tolerance: float = 0.02, max_steps: int = 50, step_delay: int = 20,
                   device: Any = "cpu") -> BraccioReachEnv:
     """``real:braccio`` on ``port``; ``camera`` ``"oakd"`` / ``"realsense"`` with a ``calibration``
@@ -298,10 +309,12 @@ def make_real_env(name: str, *, port: str = "/dev/ttyACM0", camera: str = "none"
             raise EnvOptionError(f"{spec}: camera={camera!r} needs calibration=PATH (hardware.calibration)")
         T_base_cam = load_calibration(calibration)["T_base_cam"]
         cam = make_camera(camera)
-    options = dict(port=port, camera=camera, calibration=calibration, target=target, num_envs=num_envs,
+    options = dict(port=port, camera=camera, calibration=calibration, target=target, approach_height=approach_height,
+                   num_envs=num_envs,
                    max_delta=max_delta, tolerance=tolerance, max_steps=max_steps, step_delay=step_delay)
     robot = _safe(BraccioRobot(port, step_delay=step_delay))
-    return BraccioReachEnv(robot, spec=spec, camera=cam, T_base_cam=T_base_cam, target=target, num_envs=num_envs,
+    return BraccioReachEnv(robot, spec=spec, camera=cam, T_base_cam=T_base_cam, target=target,
+                           approach_height=approach_height, num_envs=num_envs,
                            max_delta=max_delta, tolerance=tolerance, max_steps=max_steps, options=options,
                            device=device)
 

@@ -263,7 +263,7 @@ def test_the_twin_calibrates_its_camera_and_detects_the_object_in_3d(twin):
         td = twin.reset()
         obs = td["observation"][0].double().numpy()
         np.testing.assert_allclose(obs[7:], twin._target)  # the observed target is the detected one
-        errors.append(np.linalg.norm(obs[7:] - twin.twin.object_position))
+        errors.append(np.linalg.norm(obs[7:] - twin.approach - twin.twin.object_position))  # the pre-grasp point
     assert max(errors) < 0.015, errors  # the thesis' camera: ~9.45 mm
 
 
@@ -286,7 +286,7 @@ def test_the_twin_steps_through_the_driver_with_whole_degree_servos(twin):
     assert np.abs(step - expected).max() <= 0.5 + 1e-9  # whole degrees: within half a degree of the command
     np.testing.assert_allclose(servo_to_q(twin._angles), q1, atol=1e-6)
     np.testing.assert_allclose(out["observation"][0, 4:7].double().numpy(), twin.twin.tip, atol=1e-6)  # FK = twin
-    with pytest.raises(ValueError, match="4 finite numbers"):
+    with pytest.raises(ValueError, match="non-finite entries.*nothing was sent"):
         td["action"] = torch.tensor([[float("nan"), 0.0, 0.0, 0.0]])
         twin.step(td)
     assert len(twin._fake.received) == n + 2  # the NaN command never reached the board
