@@ -99,7 +99,8 @@ class BraccioReachEnv(RobozooEnv):
         return {j: float(obs[f"{j}.pos"]) for j in JOINTS}
 
     def _move(self, angles: dict[str, float]) -> None:
-        sent = self.robot.send_action({f"{j}.pos": float(angles[j]) for j in JOINTS})
+        # whole degrees, as the board takes them: a limit reached by float arithmetic (14.9999999°) is not a violation
+        sent = self.robot.send_action({f"{j}.pos": float(round(angles[j])) for j in JOINTS})
         self._angles = self._held(sent)
         if self.twin is not None:
             self.twin.set_angles(self._angles)

@@ -13,9 +13,9 @@ import torch
 
 from robozoo.envs import make_env
 
-#: one env per family (the cheap ones; robosuite takes ~2 s to build)
+#: one env per family (robosuite's case uses test_robosuite.py's shared env: its first build compiles numba)
 ENVS = [("zoo:reach-2dof", {}), ("zoo:reach-3dof", {"num_envs": 4}), ("dmc:reacher-easy", {}),
-        ("zoo:kinova-reach", {}), ("robosuite:Lift", {}), ("twin:braccio", {"camera": "none"})]
+        ("zoo:kinova-reach", {}), ("twin:braccio", {"camera": "none"})]  # robosuite: tests/test_robosuite.py
 
 
 @pytest.mark.parametrize("spec, options", ENVS, ids=[s for s, _ in ENVS])

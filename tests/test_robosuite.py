@@ -114,6 +114,17 @@ def test_expert_solves_lift_and_grasp_comes_first(lift):
         assert td["next", "reward"][first_success].item() == 1.0, "sparse reward must be 1 on success"
 
 
+def test_nan_and_misshaped_actions_are_refused_before_stepping(lift):
+    td = lift.reset()
+    before = lift.robosuite_env.sim.get_state().flatten().copy()
+    for action, message in ((torch.full((7,), float("nan")), "non-finite entries"),
+                            (torch.zeros(1, 7), r"the action has shape \(1, 7\), expected \(7,\)")):
+        td["action"] = action
+        with pytest.raises(ValueError, match=message):
+            lift.step(td)
+    np.testing.assert_array_equal(lift.robosuite_env.sim.get_state().flatten(), before)  # nothing stepped
+
+
 def test_reset_to_restores_the_recorded_step(lift):
     lift.set_seed(3)
     td = lift.rollout(30, LiftExpert())
