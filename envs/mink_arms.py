@@ -50,6 +50,7 @@ class MinkArms:
         for robot in rs_env.robots:
             cc = robot.composite_controller
             base = rs_env.sim.data.body_xmat[model.body(robot.robot_model.root_body).id].reshape(3, 3).copy()
+            grippers = {}
             for part, (start, end) in cc._action_split_indexes.items():
                 arm = part in robot.arms
                 size = 6 if arm else end - start
@@ -57,10 +58,14 @@ class MinkArms:
                 if arm:
                     site = model.site(robot.eef_site_id[part]).name
                     self.arms.append(dict(site=site, site_id=robot.eef_site_id[part], base_rotation=base,
-                                          qpos=np.asarray(cc.part_controllers[part].qpos_index), ext=ext,
+                                          qpos=np.asarray(cc.part_controllers[part].qpos_index), ext=ext, part=part,
                                           task=mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=1.0,
                                                               lm_damping=1e-3)))
+                elif part.endswith("_gripper"):
+                    grippers[part.removesuffix("_gripper")] = [ext, ext + size]
                 ext += size
+            for a in self.arms[len(self.arms) - len(robot.arms):]:  # this robot's arms: each its own gripper
+                a["gripper"] = grippers.get(a["part"])
             rs_off += robot.action_dim
         self.action_dim, self.rs_action_dim = ext, rs_off
         self.posture = mink.PostureTask(model, cost=posture_cost)
@@ -76,10 +81,8 @@ class MinkArms:
 
     def frames(self) -> list[dict[str, Any]]:
         """``controller_frames()`` entries (pose / gripper slices in the robozoo action, base rotation, scales)."""
-        grips = [ext for ext, _, arm in self.layout if not arm]
-        return [dict(pose=[a["ext"], a["ext"] + 6], gripper=[grips[k].start, grips[k].stop] if k < len(grips) else None,
-                     base_rotation=a["base_rotation"].tolist(), pos_scale=POS_SCALE, rot_scale=ROT_SCALE)
-                for k, a in enumerate(self.arms)]
+        return [dict(pose=[a["ext"], a["ext"] + 6], gripper=a["gripper"], base_rotation=a["base_rotation"].tolist(),
+                     pos_scale=POS_SCALE, rot_scale=ROT_SCALE) for a in self.arms]
 
     def to_robosuite(self, action: np.ndarray, data: Any) -> np.ndarray:
         """The robosuite action (arm joint targets) for the robozoo ``action`` from the sim's ``data``."""
