@@ -59,6 +59,7 @@ class MinkArms:
                     site = model.site(robot.eef_site_id[part]).name
                     self.arms.append(dict(site=site, site_id=robot.eef_site_id[part], base_rotation=base,
                                           qpos=np.asarray(cc.part_controllers[part].qpos_index), ext=ext, part=part,
+                                          rs=slice(rs_off + start, rs_off + end),
                                           task=mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=1.0,
                                                               lm_damping=1e-3)))
                 elif part.endswith("_gripper"):
@@ -74,8 +75,8 @@ class MinkArms:
     def action_bounds(self, rs_low: np.ndarray, rs_high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The robozoo action's bounds: ``[-1, 1]`` for the arms, robosuite's own for the rest."""
         low, high = -np.ones(self.action_dim), np.ones(self.action_dim)
-        for ext, rs, arm in self.layout:
-            if not arm:
+        for ext, rs, is_arm in self.layout:
+            if not is_arm:
                 low[ext], high[ext] = rs_low[rs], rs_high[rs]
         return low, high
 
@@ -105,9 +106,9 @@ class MinkArms:
         for _ in range(self.iterations):
             v = mink.solve_ik(cfg, tasks, self.dt, "daqp", damping=1e-3, limits=self.limits)
             cfg.integrate_inplace(v, self.dt)
-        for ext, rs, arm in self.layout:
-            if not arm:
+        for ext, rs, is_arm in self.layout:
+            if not is_arm:  # grippers and hands: robosuite's own commands, passed through
                 out[rs] = action[ext]
-        for arm, (ext, rs, _) in zip(self.arms, [lay for lay in self.layout if lay[2]]):
-            out[rs] = cfg.q[arm["qpos"]]
+        for arm in self.arms:
+            out[arm["rs"]] = cfg.q[arm["qpos"]]
         return out
