@@ -254,6 +254,10 @@ class ADQNLoss(_DiscreteLossBase):
             targets of :mod:`robozoo.replay.nstep` (DQfD: 1.0 with n = 10); 0 (default) leaves it out.
         loss_function: the TD error's loss, ``"l2"`` (``δ²``) or ``"smooth_l1"`` (Huber, DQN's
             error clipping), as torchrl's ``distance_loss``.
+        margin_over: how ``J_E`` is averaged: ``"batch"`` (default; DQfD's per-sample loss over the
+            whole batch, non-demo rows counted as 0, so its weight is ``λ × demo share``) or
+            ``"demos"`` (the mean over the batch's demo rows: the weight stays ``λ`` however far
+            the demo share falls; issue 18's lead, measured in docs/RESULTS.md, "ADQN").
         check_finite: raise a ValueError naming the non-finite batch entries when the loss is
             NaN/inf (one host sync per call).
 
@@ -286,7 +290,8 @@ class ADQNLoss(_DiscreteLossBase):
 
     def __init__(self, value_network: nn.Module, *, gamma: float = 0.99, double_dqn: bool = True,
                  lambda_margin: float = 1.0, margin: float = 0.8, lambda_l2: float = 1e-5, lambda_nstep: float = 0.0,
-                 reward_scale: float = 1.0, loss_function: str = "l2", check_finite: bool = True) -> None:
+                 reward_scale: float = 1.0, loss_function: str = "l2", margin_over: str = "batch",
+                 check_finite: bool = True) -> None:
         super().__init__()
         if isinstance(value_network, TensorDictModuleBase):
             raise TypeError("ADQNLoss: pass the plain Q-network (an nn.Module [B, |S|] -> [B, |A|], e.g. make_qnet), "
@@ -297,11 +302,13 @@ class ADQNLoss(_DiscreteLossBase):
                              f"lambda_nstep={lambda_nstep}")
         if loss_function not in ("l2", "smooth_l1"):
             raise ValueError(f"ADQNLoss: loss_function must be 'l2' or 'smooth_l1', got {loss_function!r}")
+        if margin_over not in ("batch", "demos"):
+            raise ValueError(f"ADQNLoss: margin_over must be 'batch' or 'demos', got {margin_over!r}")
         self.value_network = value_network
         self._make_targets("value_network")
         self.gamma, self.double_dqn, self.loss_function = float(gamma), double_dqn, loss_function
         self.lambda_margin, self.margin, self.lambda_l2 = float(lambda_margin), float(margin), float(lambda_l2)
-        self.lambda_nstep = float(lambda_nstep)
+        self.lambda_nstep, self.margin_over = float(lambda_nstep), margin_over
         self.check_finite, self.reward_scale = check_finite, float(reward_scale)
 
     def td_target(self, td: TensorDictBase, *, nstep: bool = False) -> Tensor:
@@ -364,7 +371,10 @@ class ADQNLoss(_DiscreteLossBase):
         if self.lambda_margin > 0:
             is_demo = self._flag(td, k.is_demo, "the large-margin term needs each row's demo flag (or set lambda_margin=0)")
             j_e = torch.where(is_demo, large_margin_loss(q_all, a, self.margin), 0.0)  # J_E on demo rows only
-            margin_loss = self.lambda_margin * j_e.mean()  # λ J_E
+            if self.margin_over == "demos":  # λ (1/N_D) Σ_{demo rows} J_E: the weight does not fall with the demo share
+                margin_loss = self.lambda_margin * j_e.sum() / is_demo.sum().clamp(min=1)
+            else:
+                margin_loss = self.lambda_margin * j_e.mean()  # λ mean_b 1[demo_b] J_E,b (DQfD's per-sample form)
             loss = loss + margin_loss
             demo_fraction = is_demo.float().mean()
         l2 = self.l2_loss() if self.lambda_l2 > 0 else torch.zeros((), dtype=q.dtype)

@@ -1,15 +1,14 @@
 """ADQN (Q-learning + ANN from demonstrations, Kinova Gen3 reaching among obstacles): DQN pre-trained
 on demos, then TD + a large-margin loss on demo samples, demos kept and prioritised in replay.
 
-    python recipes/adqn.py [--env zoo:kinova-reach] [--demos 50 | --demos PATH.hdf5]
-        [--pretrain-steps 5000] [--keep-demos/--no-keep-demos] [--priority/--no-priority]
-        [--bc] [--lambda-margin 1.0] [--margin 0.8] [--smoke] [--out DIR] [--seed N] [--resume]
+    python recipes/adqn.py [--env zoo:kinova-reach] [--demos 50 | --demos PATH.hdf5] [--pretrain-steps 5000]
+        [--keep-demos/--no-keep-demos] [--priority/--no-priority] [--bc] [--lambda-margin 1.0] [--margin 0.8]
+        [--margin-over batch|demos] [--smoke] [--out DIR] [--seed N] [--resume]
 
 The paper's comparisons, by flag (``benchmarks/adqn_learning.py`` runs them all):
 
 ====================  ===========================================================================
-ADQN                  the defaults: pre-train on the demos, then demos + agent data in one
-                      prioritised buffer, TD on all rows, margin on demo rows
+ADQN                  the defaults: pre-train on the demos, then one prioritised buffer of demos + agent data
 DQN                   ``--demos 0``: no demos, no pre-training (same buffer, network, schedule)
 ANN (BC)              ``--bc``: behaviour cloning on the demos (cross-entropy), nothing learnt online
 pre-training only     ``--no-keep-demos``: pre-trained, then the demos are dropped online
@@ -51,6 +50,8 @@ class Config(OffPolicyConfig):
     """λ, weight of the large-margin loss on demo rows (DQfD: 1.0; 0 turns it off)"""
     margin: float = 0.8
     """l(a_E, a) for a != a_E (DQfD: 0.8)"""
+    margin_over: str = "batch"
+    """average the margin loss over the whole batch, "batch" (DQfD: weight λ x demo share), or its demo rows, "demos" """
     lambda_l2: float = 1e-5
     """L2 regularisation of the Q-network (DQfD: 1e-5)"""
     n_step: int = 10
@@ -106,16 +107,15 @@ def make_agent(cfg: Config, env, obs_stats=None):
     loss = DiscreteBCLoss(qnet) if cfg.bc else ADQNLoss(
         qnet, gamma=cfg.gamma, double_dqn=cfg.double_dqn, lambda_margin=cfg.lambda_margin, margin=cfg.margin,
         lambda_l2=cfg.lambda_l2, reward_scale=cfg.reward_scale, lambda_nstep=cfg.lambda_nstep if cfg.n_step > 0 else 0.0,
-        loss_function=cfg.loss_function)
+        loss_function=cfg.loss_function, margin_over=cfg.margin_over)
     updater = Updater(loss, utd_ratio=1, tau=cfg.tau, target_update_period=cfg.target_update_period, lr=cfg.lr,
                       compile=cfg.compile)  # θ' ← (1 − τ) θ' + τ θ every C critic steps (τ = 1: DQN's hard copy)
     return policy, loss, updater
 
 
 def make_buffers(cfg: Config, demos):
-    """``(demo buffer or None, online buffer, sampled buffer)``, each prioritised or uniform with demos in kept slots:
-    ADQN keeps the demos in its one buffer; pre-training only and DQN start online without them; BC samples the demo
-    buffer throughout (its online data goes unused)."""
+    """``(demo buffer or None, online buffer, sampled buffer)``, prioritised or uniform, demos in kept slots: ADQN keeps
+    them in its one buffer, pre-training only and DQN start online without; BC samples the demo buffer throughout."""
     def buffer(data):
         return make_prioritized_buffer(cfg.buffer_size, data, alpha=cfg.alpha if cfg.priority else 0.0, beta0=cfg.beta0,
                                        beta_steps=cfg.total_env_steps + cfg.pretrain_steps, demo_bonus=cfg.demo_bonus,

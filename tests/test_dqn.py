@@ -110,6 +110,25 @@ def test_margin_applies_to_demo_rows_only_and_its_value_by_hand():
         torch.testing.assert_close(margin_grad[i], by_hand)
 
 
+def test_margin_over_demos_is_the_mean_over_demo_rows_whatever_their_share():
+    torch.manual_seed(0)
+    net = make_qnet(OBS, N, hidden=(8,))
+    for flags in ([True, False, True, False, False, True], [True] + [False] * 5):
+        td = batch(6, demo=flags)
+        demo = td["is_demo"].squeeze(-1)
+        j_e = large_margin_loss(net(td["observation"]).detach(), td["action"].argmax(-1), 0.8)
+        over_demos = ADQNLoss(net, lambda_margin=2.0, lambda_l2=0.0, margin_over="demos").critic_loss(td.clone())
+        over_batch = ADQNLoss(net, lambda_margin=2.0, lambda_l2=0.0).critic_loss(td.clone())
+        assert over_demos["margin_loss"].item() == pytest.approx(2.0 * j_e[demo].mean().item(), rel=1e-6)
+        # the batch mean is the demo-row mean times the demo share (issue 18's lead: it falls with the share)
+        assert over_batch["margin_loss"].item() == pytest.approx(over_demos["margin_loss"].item() * demo.sum().item() / 6,
+                                                                 rel=1e-6)
+    no_demos = ADQNLoss(net, lambda_margin=2.0, margin_over="demos").critic_loss(batch(6, demo=[False] * 6))
+    assert no_demos["margin_loss"].item() == 0.0  # no demo rows: no margin term, not 0/0
+    with pytest.raises(ValueError, match="margin_over"):
+        ADQNLoss(net, margin_over="demo")
+
+
 def test_lambda_zero_is_plain_double_dqn_and_needs_no_demo_flag():
     torch.manual_seed(0)
     net = make_qnet(OBS, N, hidden=(8,))
