@@ -27,7 +27,7 @@ def main(run: Path, n: int) -> dict:
     # placeholder stats of the right shape: the checkpoint's own normaliser buffers replace them
     stats = (torch.zeros(obs_dim), torch.ones(obs_dim)) if cfg.obs_norm else None
     actor, loss, _ = make_agent(cfg, env, stats)
-    state = torch.load(run / "checkpoint.pt", weights_only=False)["state"]
+    state = torch.load(run / "checkpoint.pt", weights_only=True)["state"]
     loss.load_state_dict(state["loss_module"])
     return {"run": str(run), "env_steps": state["env_steps"], "episodes": n,
             "success_rate": evaluate(env, actor, n)["success_rate"]}

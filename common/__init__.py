@@ -2,13 +2,15 @@
 
 - :mod:`robozoo.common.config`: :class:`RunConfig` (``--out --seed --smoke --resume
   --logger``), :func:`parse_config` (the CLI generated from a frozen dataclass with
-  tyro), :func:`config_to_dict`, :func:`seed_everything`.
+  tyro), :func:`config_to_dict`, :func:`seed_everything`, :func:`global_rng_state` /
+  :func:`set_global_rng_state` (checkpointable RNG states).
 - :mod:`robozoo.common.run`: :class:`RunOutputs` (config.json, metrics.csv, torchrl
   logger, progress bar, atomic checkpoint.pt with resume, summary.json,
   learning_curve.png).
 """
 
-from .config import RunConfig, apply_smoke, config_to_dict, parse_config, parse_env_options, seed_everything, to_jsonable
+from .config import (RunConfig, apply_smoke, config_to_dict, global_rng_state, parse_config, parse_env_options,
+                     seed_everything, set_global_rng_state, to_jsonable)
 from .run import NAMESPACES, RunOutputs, atomic_write
 
 __all__ = [
@@ -19,6 +21,8 @@ __all__ = [
     "config_to_dict",
     "to_jsonable",
     "seed_everything",
+    "global_rng_state",
+    "set_global_rng_state",
     "RunOutputs",
     "NAMESPACES",
     "atomic_write",

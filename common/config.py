@@ -33,6 +33,7 @@ import dataclasses
 import enum
 import math
 import os
+import json
 import random
 from collections.abc import Mapping, Sequence
 from typing import Any, Literal, TypeVar
@@ -201,3 +202,27 @@ def seed_everything(seed: int) -> torch.Generator:
     np.random.seed(seed)
     torch.manual_seed(seed)  # also seeds every CUDA device
     return torch.Generator().manual_seed(seed)
+
+
+def global_rng_state() -> dict[str, Any]:
+    """The state of python's ``random``, numpy's global RNG and torch's CPU generator, in types
+    ``torch.load(weights_only=True)`` reads (JSON strings and a uint8 tensor): what a
+    checkpoint stores so that a resumed run draws what the uninterrupted one would.
+
+    >>> _ = seed_everything(3); state = global_rng_state(); a = (random.random(), np.random.rand(), torch.rand(1).item())
+    >>> set_global_rng_state(state); a == (random.random(), np.random.rand(), torch.rand(1).item())
+    True
+    """
+    kind, key, pos, has_gauss, gauss = np.random.get_state()
+    return {"python": json.dumps(random.getstate()),
+            "numpy": json.dumps([kind, key.tolist(), int(pos), int(has_gauss), float(gauss)]),
+            "torch": torch.get_rng_state()}
+
+
+def set_global_rng_state(state: dict[str, Any]) -> None:
+    """Restore :func:`global_rng_state`'s output."""
+    version, internal, gauss = json.loads(state["python"])
+    random.setstate((version, tuple(internal), gauss))
+    kind, key, pos, has_gauss, cached = json.loads(state["numpy"])
+    np.random.set_state((kind, np.asarray(key, dtype=np.uint32), pos, has_gauss, cached))
+    torch.set_rng_state(state["torch"])

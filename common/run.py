@@ -171,8 +171,8 @@ class RunOutputs:
                          desc=self.out_dir.name, disable=quiet, dynamic_ncols=True)
 
     def _read_checkpoint(self) -> dict[str, Any]:
-        try:  # our own file: a pickle, so only load runs you trust
-            ckpt = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
+        try:  # tensors, numbers, strings and containers only: loading executes no pickled code
+            ckpt = torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
         except (RuntimeError, EOFError, OSError, ValueError, pickle.UnpicklingError,
                 ImportError, AttributeError) as err:
             raise RuntimeError(

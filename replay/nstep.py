@@ -132,11 +132,13 @@ class NStepWriter:
         return torch.cat(out)
 
     def state_dict(self) -> dict:
+        # plain dicts of tensors, so the checkpoint loads with torch.load(weights_only=True)
         return {"n": self.n, "gamma": self.gamma,
-                "pending": [torch.stack(rows) if rows else None for rows in self.pending]}
+                "pending": [torch.stack(rows).to_dict() if rows else None for rows in self.pending]}
 
     def load_state_dict(self, state: dict) -> None:
         if (state["n"], state["gamma"]) != (self.n, self.gamma):
             raise ValueError(f"NStepWriter: the checkpoint's n={state['n']}, gamma={state['gamma']} differ from this "
                              f"run's n={self.n}, gamma={self.gamma}; resume with the same --n-step and --gamma")
-        self.pending = [list(rows.unbind(0)) if rows is not None else [] for rows in state["pending"]]
+        self.pending = [list(TensorDict.from_dict(rows, batch_dims=1).unbind(0)) if rows is not None else []
+                        for rows in state["pending"]]

@@ -30,9 +30,9 @@ def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_prio
     assert {"loss/critic", "train/margin_loss", "train/demo_fraction"} <= set(s["pretrain"])
     # the pre-trained greedy policy reaches the target (a random policy: 0 of 200 episodes)
     assert sum(round(h["success_rate"] * 10) for h in s["eval_history"]) >= 2, s["eval_history"]  # 10 episodes each
-    state = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
+    state = torch.load(out / "checkpoint.pt", weights_only=True)["state"]
     writer = state["online_buffer"]["_writer"]
-    pending = sum(0 if rows is None else len(rows) for rows in state["writer"]["pending"])  # n-step windows still open
+    pending = sum(0 if rows is None else len(rows["observation"]) for rows in state["writer"]["pending"])  # n-step windows still open
     assert 0 <= pending < 10 and state["writer"]["n"] == 10
     assert writer["n_demo"] == s["demo_transitions"] and writer["write_count"] == s["demo_transitions"] + 600 - pending
     eps_600 = float(state["policy"]["module.1.eps"])
@@ -42,9 +42,9 @@ def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_prio
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = _summary(out)
     assert [h["env_steps"] for h in s["eval_history"]] == [0, 500, 600, 900]
-    state = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
+    state = torch.load(out / "checkpoint.pt", weights_only=True)["state"]
     assert float(state["policy"]["module.1.eps"]) < eps_600  # the schedule went on, not restarted at 0.1
-    pending = sum(0 if rows is None else len(rows) for rows in state["writer"]["pending"])
+    pending = sum(0 if rows is None else len(rows["observation"]) for rows in state["writer"]["pending"])
     assert state["online_buffer"]["_writer"]["write_count"] == s["demo_transitions"] + 900 - pending  # none lost on resume
     assert priorities is not None
 

@@ -74,7 +74,7 @@ def test_rlpd_smoke_beats_the_random_policy_writes_run_outputs_and_resumes(tmp_p
         assert (out / name).exists(), name
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
     assert {"loss/critic", "loss/actor", "eval/success_rate", "train/alpha"} <= set(header)
-    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
     assert ckpt["state"]["env_steps"] == 1000 and ckpt["state"]["online_buffer"]["_storage"]["_len"] == 1000
     proc = _run("--smoke", "--out", str(out), "--total-env-steps", "1100", "--resume")
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -7,6 +7,18 @@ steps the deterministic policy is evaluated; every ``checkpoint_every`` env step
 whole training state (networks, optimisers, online buffer, counters, RNG) is written
 atomically, and ``resume`` picks it up where it stopped.
 
+Exact resume. A run killed at any moment and resumed from its last checkpoint gives the
+metrics of the run that was never interrupted (tests/test_resume.py). Besides the state
+above, the checkpoint holds python's, numpy's and torch's RNG states, the pending metrics
+and episode returns, and the training env's **action log**: on resume the freshly made
+(and identically seeded) env is reset and stepped through every logged action, which puts
+it where it was, mid-episode, whatever the env (no simulator-specific state API; a
+deterministic env is all it takes). The replayed observation is checked against the
+checkpoint's: a nondeterministic env gets a warning with the difference. The replay costs
+the env-only time of the run so far (a few % of a run at G = 5: the update dominates).
+Each evaluation seeds the eval env with ``eval_seed + its index``, so evaluations do not
+depend on what the eval env did before (and need no state of their own).
+
 A batched env (``batch_size=[K]``) writes ``K`` transitions per step and runs ``K``
 updater steps, so the update-to-data ratio stays ``G`` per transition.
 """
@@ -14,6 +26,7 @@ updater steps, so the update-to-data ratio stays ``G`` per transition.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Callable
 
 import torch
@@ -24,6 +37,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from ..collectors import evaluate
+from ..common.config import global_rng_state, set_global_rng_state
 from ..common.run import RunOutputs
 from ..replay.offline import TRANSITION_KEYS
 from .update import Updater
@@ -60,6 +74,9 @@ class Trainer:
         writer: optional map from each step's transitions ``[B]`` to the rows written to
             ``online`` (e.g. :class:`~robozoo.replay.nstep.NStepWriter`, which holds rows back
             until their n-step window is complete); its ``state_dict`` is checkpointed.
+        eval_seed: seed the eval env with ``eval_seed + k`` before the ``k``-th evaluation
+            (``None``: the eval env's stream runs on across evaluations, which a resumed
+            run cannot reproduce).
     """
 
     def __init__(
@@ -81,6 +98,7 @@ class Trainer:
         log_every: int = 1000,
         checkpoint_every: int = 10_000,
         writer: Callable[[TensorDictBase], TensorDictBase] | None = None,
+        eval_seed: int | None = None,
     ) -> None:
         if len(env.batch_size) > 1:
             raise ValueError(f"Trainer expects an env with at most one batch dim, got batch_size={env.batch_size}")
@@ -96,7 +114,14 @@ class Trainer:
         self.history: list[dict] = []  # evaluation results, in order
         self.last_eval: dict | None = None
         self._keys = list(TRANSITION_KEYS)
-        self.writer = writer
+        self.writer, self.eval_seed = writer, eval_seed
+        # the loop's state between env steps, checkpointed with the rest (see the module docstring)
+        self._td: TensorDictBase | None = None
+        self._ep_ret: torch.Tensor | None = None
+        self._metrics: dict = {}
+        self._actions = _ActionLog()
+        self._replay: dict | None = None  # a resumed run's action log, replayed when train() starts
+        self.summary: dict = {}  # a recipe's extra summary.json entries (e.g. ADQN's pre-training losses)
 
     #: the run-config fields :meth:`from_config` reads (every Trainer recipe's Config has them)
     CONFIG_FIELDS = ("total_env_steps", "warmup_steps", "eval_every", "eval_episodes", "final_eval_episodes",
@@ -122,7 +147,12 @@ class Trainer:
             "env_steps": self.env_steps,
             "episodes": self.episodes,
             "history": self.history,
-            "torch_rng": torch.get_rng_state(),
+            "rng": global_rng_state(),
+            "env_actions": self._actions.tensor(),
+            "observation": None if self._td is None else self._td.get("observation").clone(),
+            "episode_return": None if self._ep_ret is None else self._ep_ret.clone(),
+            "pending_metrics": dict(self._metrics),
+            "summary": self.summary,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -135,7 +165,26 @@ class Trainer:
         if state["writer"] is not None and hasattr(self.writer, "load_state_dict"):
             self.writer.load_state_dict(state["writer"])
         self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
-        torch.set_rng_state(state["torch_rng"])
+        set_global_rng_state(state["rng"])
+        self._metrics, self.summary = dict(state["pending_metrics"]), dict(state["summary"])
+        self._replay = state
+
+    def _replay_env(self, state: dict) -> TensorDictBase:
+        """Reset the (identically seeded) training env and step it through the checkpoint's action log."""
+        env, actions = self.env, state["env_actions"]
+        td = env.reset()
+        for a in ([] if actions is None else actions):
+            td.set("action", a)
+            _, td = env.step_and_maybe_reset(td)
+            self._actions.append(a)
+        expected, got = state["observation"], td.get("observation")
+        if expected is not None and not torch.equal(expected, got):
+            diff = float((expected.double() - got.double()).abs().max())
+            warnings.warn(f"resume: replaying the env's {len(self._actions)} logged actions ended {diff:.3g} away "
+                          f"from the checkpoint's observation, so {type(env).__name__} is not deterministic; the run "
+                          "continues from the replayed state and will differ from an uninterrupted one", stacklevel=3)
+        self._ep_ret = state["episode_return"].clone()
+        return td
 
     def _checkpoint(self) -> None:
         self.run.save_checkpoint(self.state_dict(), self.env_steps)
@@ -145,6 +194,8 @@ class Trainer:
         """Evaluate the deterministic policy on ``episodes`` (default ``eval_episodes``) episodes;
         logs ``eval/success_rate`` and ``eval/return_mean``."""
         episodes = episodes or self.eval_episodes
+        if self.eval_seed is not None:
+            self.eval_env.set_seed(self.eval_seed + len(self.history))
         res = evaluate(self.eval_env, self.eval_policy, episodes)
         res["env_steps"], res["train_env_steps"] = self.env_steps, self.env_steps
         metrics = {"eval/return_mean": res["return_mean"]}
@@ -161,9 +212,12 @@ class Trainer:
         env, B = self.env, (1 if len(self.env.batch_size) == 0 else self.env.batch_size[0])
         if self.env_steps == 0:
             self.evaluate()  # the untrained policy, so every curve starts at step 0
-        td = env.reset()
-        ep_ret, t0, steps0 = torch.zeros(B), time.perf_counter(), self.env_steps
-        metrics: dict = {}
+        if self._replay is not None:
+            td, self._replay = self._replay_env(self._replay), None
+        else:
+            td, self._ep_ret = env.reset(), torch.zeros(B)
+        ep_ret, t0, steps0 = self._ep_ret, time.perf_counter(), self.env_steps
+        metrics = self._metrics
         next_log = (self.env_steps // self.log_every + 1) * self.log_every
         next_eval = (self.env_steps // self.eval_every + 1) * self.eval_every
         next_ckpt = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
@@ -173,6 +227,7 @@ class Trainer:
             else:
                 with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
                     td = self.policy(td)
+            self._actions.append(td.get("action"))
             td, td_next = env.step_and_maybe_reset(td)
             rows = td.select(*self._keys).reshape(-1)
             if self.writer is not None:
@@ -192,14 +247,14 @@ class Trainer:
             if updating:
                 for _ in range(B):
                     out = self.updater.step(self.sampler)
-            td = td_next
+            td = self._td = td_next
             if self.env_steps >= next_log:
                 next_log += self.log_every
                 if updating:
                     metrics.update({k: float(v) for k, v in out.items()})
                 metrics["train/sps"] = (self.env_steps - steps0) / (time.perf_counter() - t0)
                 self.run.log(metrics, self.env_steps)
-                metrics = {}
+                metrics.clear()
             if self.env_steps >= next_eval:
                 next_eval += self.eval_every
                 self.evaluate(self.final_eval_episodes if self.env_steps >= self.total_env_steps else None)
@@ -210,3 +265,26 @@ class Trainer:
             self.evaluate(self.final_eval_episodes)
         self._checkpoint()
         return self.last_eval
+
+
+class _ActionLog:
+    """The training env's actions in order, ``[T, *action_shape]``, in a tensor that doubles as it fills
+    (one copy per action; ``tensor()`` is a view, not a stack of ``T`` tensors)."""
+
+    def __init__(self) -> None:
+        self._buf: torch.Tensor | None = None
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, action: torch.Tensor) -> None:
+        if self._buf is None:
+            self._buf = torch.empty((1024, *action.shape), dtype=action.dtype)
+        elif self._n == self._buf.shape[0]:
+            self._buf = torch.cat([self._buf, torch.empty_like(self._buf)])
+        self._buf[self._n] = action
+        self._n += 1
+
+    def tensor(self) -> torch.Tensor | None:
+        return None if self._buf is None else self._buf[: self._n].clone()

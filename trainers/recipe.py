@@ -13,7 +13,6 @@ The config is an :class:`OffPolicyConfig`.
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import Callable
 
 import torch
@@ -98,7 +97,6 @@ class OffPolicyRun:
         seed_everything(cfg.seed)
         torch.set_num_threads(cfg.torch_threads)
         tune_malloc()
-        self.t0 = time.perf_counter()
         self.run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.total_env_steps, logger=cfg.logger, resume=cfg.resume)
         self.state = self.run.load_checkpoint() if cfg.resume else None
         self.env, self.eval_env = make_task(), make_task(num_envs=cfg.eval_envs)
@@ -130,7 +128,7 @@ class OffPolicyRun:
             name: the method's name for the closing line (``"RLPD"``).
             policy, updater, sampler, online: as :class:`Trainer` takes them.
             eval_policy: the deterministic policy to evaluate (default: ``policy``).
-            summary: extra entries for ``summary.json``.
+            summary: extra entries for ``summary.json`` (checkpointed: a resumed run reports the first session's).
             trainer_options: override :class:`Trainer` keywords (e.g. ``warmup_steps``).
 
         Returns:
@@ -139,13 +137,15 @@ class OffPolicyRun:
         """
         cfg = self.cfg
         trainer = Trainer.from_config(cfg, self.env, policy, updater, sampler, online, self.run, eval_env=self.eval_env,
-                                      eval_policy=eval_policy, writer=self.nstep_writer(), **trainer_options)
+                                      eval_policy=eval_policy, writer=self.nstep_writer(), eval_seed=cfg.seed + 1,
+                                      **trainer_options)
+        trainer.summary = dict(summary or {})
         if self.state is not None:
             trainer.load_state_dict(self.state)
         final = trainer.train()
         result = {"success_rate": final["success_rate"], "return_mean": final["return_mean"],
-                  "env_steps": trainer.env_steps, "wall_s": time.perf_counter() - self.t0,
-                  "demo_transitions": self.num_demo_transitions, **(summary or {}), "eval_history": trainer.history}
+                  "env_steps": trainer.env_steps, "wall_s": self.run.wall_s,  # summed over resumed sessions
+                  "demo_transitions": self.num_demo_transitions, **trainer.summary, "eval_history": trainer.history}
         paths = self.run.finish(result)
         rate = "n/a" if final["success_rate"] is None else f"{final['success_rate']:.0%}"
         minutes, seconds = divmod(round(result["wall_s"]), 60)

@@ -1,0 +1,67 @@
+"""Kill -9 at a random moment, then ``--resume``: the same metrics as the run that was never interrupted.
+
+For each Trainer recipe (RLPD, ADQN, DDPG): run A uninterrupted; run B with the same command, SIGKILLed
+at a random time after its first checkpoint, then resumed. ``metrics.csv`` of B (rows up to the kill's
+checkpoint from B's first process, the rest from the resumed one) must equal A's, every column but
+the wall-clock ``train/sps``. Two processes giving A's numbers is also the determinism check: the same
+command with the same seed gives the same metrics. How the Trainer makes this hold:
+trainers/off_policy.py (its module docstring, "Exact resume").
+"""
+
+import csv
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+BUDGET = ["--smoke", "--total-env-steps", "300", "--checkpoint-every", "100", "--eval-every", "100",
+          "--eval-episodes", "5", "--log-every", "50", "--demos", "10"]
+RECIPES = {"rlpd": ["--hidden", "32"], "adqn": ["--pretrain-steps", "200", "--hidden", "32"], "ddpg": ["--hidden", "32"]}
+
+
+def _cmd(recipe, out, *extra):
+    return [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), *BUDGET, *RECIPES[recipe], "--out", str(out), *extra]
+
+
+def _metrics(out):
+    with (out / "metrics.csv").open() as f:
+        return [{k: v for k, v in row.items() if k != "train/sps"} for row in csv.DictReader(f)]
+
+
+@pytest.mark.parametrize("recipe", sorted(RECIPES))
+def test_sigkill_then_resume_gives_the_uninterrupted_metrics(tmp_path, recipe):
+    a, b = tmp_path / "a", tmp_path / "b"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(_cmd(recipe, a), capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    proc = subprocess.Popen(_cmd(recipe, b), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 300
+    while not (b / "checkpoint.pt").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    delay = random.uniform(0.0, 1.5)  # anywhere in the step-100..200 stretch: mid-episode, mid-update
+    time.sleep(delay)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, f"the run ended before the kill ({delay:.2f} s after its checkpoint)"
+    killed_at = torch.load(b / "checkpoint.pt", weights_only=True)["state"]["env_steps"]
+    assert 100 <= killed_at < 300
+    resumed = subprocess.run(_cmd(recipe, b, "--resume"), capture_output=True, text=True, timeout=600, env=env)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "not deterministic" not in resumed.stderr  # the replayed env landed on the checkpoint's observation
+    rows_a, rows_b = _metrics(a), _metrics(b)
+    assert len(rows_a) == len(rows_b) >= 6
+    for ra, rb in zip(rows_a, rows_b):
+        assert ra == rb, f"killed {delay:.2f} s after the checkpoint at step {killed_at}: {ra} != {rb}"
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert sa["success_rate"] == sb["success_rate"] and sa["env_steps"] == sb["env_steps"] == 300
+    if recipe == "adqn":  # the pre-training losses survive the resume (were: "pretrain": {})
+        assert sb["pretrain"] == sa["pretrain"] and sa["pretrain"]
+    assert sb["wall_s"] >= 0.5 * sa["wall_s"]  # summed over both sessions, not the resumed one alone
