@@ -610,7 +610,10 @@ def make_robosuite_env(
             (slow; re-draws model-level randomness such as Lift's cube size). Off by default:
             the model is built once, from ``seed``.
         seed: seed of robosuite's generator at construction (model randomness and the first
-            placements); ``env.set_seed`` reseeds the placements later.
+            placements); ``env.set_seed`` reseeds the placements later. ``None`` draws it from
+            numpy's global RNG (robosuite itself would take OS entropy), so after
+            ``seed_everything`` the same code builds the same model (a resumed run's replay
+            and a repeated run depend on it).
         device: where the output tensors live.
 
     Returns:
@@ -689,6 +692,8 @@ def make_robosuite_env(
     if camera_obs and not cams:
         raise EnvOptionError("camera_obs=True needs at least one camera in camera_names, got none")
 
+    if seed is None:
+        seed = int(np.random.randint(2**31))
     kwargs: dict[str, Any] = dict(
         robots=robot_list if len(robot_list) > 1 else robot_list[0],
         controller_configs=[_controller_config(r, controller) for r in robot_list],

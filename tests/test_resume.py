@@ -65,3 +65,31 @@ def test_sigkill_then_resume_gives_the_uninterrupted_metrics(tmp_path, recipe):
     if recipe == "adqn":  # the pre-training losses survive the resume (were: "pretrain": {})
         assert sb["pretrain"] == sa["pretrain"] and sa["pretrain"]
     assert sb["wall_s"] >= 0.5 * sa["wall_s"]  # summed over both sessions, not the resumed one alone
+
+
+@pytest.mark.parametrize("spec,options", [("zoo:reach-3dof", dict(num_envs=4, max_steps=20)),
+                                          ("dmc:cheetah-run", dict(max_steps=30)),
+                                          ("zoo:kinova-reach", dict(max_steps=20, actions="continuous")),
+                                          ("robosuite:Lift", dict(horizon=30))])
+def test_env_families_replay_exactly(spec, options):
+    """What resume's replay rests on: two envs built after the same seeding and driven by the same actions,
+    through their resets, observe bit-identical trajectories (robosuite too: its model seed now comes from
+    numpy's global RNG when none is given, where robosuite would take OS entropy)."""
+    import numpy as np
+
+    from robozoo.envs import make_env
+
+    runs = []
+    for _ in range(2):
+        np.random.seed(1)
+        env = make_env(spec, **options)
+        env.set_seed(7)
+        actions = torch.Generator().manual_seed(0)
+        td, obs = env.reset(), []
+        for _ in range(70):  # at least two resets
+            low, high = env.action_spec.space.low, env.action_spec.space.high
+            td.set("action", low + (high - low) * torch.rand(env.action_spec.shape, generator=actions))
+            _, td = env.step_and_maybe_reset(td)
+            obs.append(td["observation"].clone())
+        runs.append(torch.stack(obs))
+    assert torch.equal(runs[0], runs[1])
