@@ -69,7 +69,7 @@ def main(cfg: Config) -> dict:
     env_kwargs = {**spec.env_kwargs, "horizon": cfg.horizon}
     stats = generate(path, cfg.generate, out, spec, env_kwargs=env_kwargs, workers=cfg.workers,
                      backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
-                     progress=progress_logger(run, cfg.generate), guarantee=not cfg.smoke)
+                     progress=progress_logger(run, cfg.generate), guarantee=not cfg.smoke, resume=cfg.resume)
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
     if cfg.video and stats["successes"]:  # one generated demo, re-rendered from its states
         episode = read_demos(out / "demo.hdf5", demos=["demo_0"])[0][0]

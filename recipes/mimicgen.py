@@ -70,7 +70,7 @@ def main(cfg: Config) -> dict:
     stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
                      backend=cfg.backend, ray_address=cfg.ray_address, seed=cfg.seed, max_attempts=cfg.max_attempts,
                      method=cfg.method, noise=cfg.action_noise, progress=progress_logger(run, cfg.generate),
-                     guarantee=not cfg.smoke)
+                     guarantee=not cfg.smoke, resume=cfg.resume)
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
     run.finish(summary)
     print(f"{cfg.method} on {spec.env}: {stats['successes']} successes in {stats['attempts']} attempts "

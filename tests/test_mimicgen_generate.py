@@ -71,6 +71,42 @@ def test_generation_survives_a_dead_worker_and_writes_valid_files(lift_sources, 
     _robomimic_reads(tmp_path / "demo.hdf5", num_demos=2)
 
 
+def _datasets(path):
+    out = {}
+    with h5py.File(path) as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+    return out
+
+
+def test_an_interrupted_generation_resumes_to_the_files_of_an_uninterrupted_one(lift_sources, tmp_path):
+    """Interrupted after its second chunk (the outputs half written), resumed from the chunk log: the same
+    demos, attempt counts and failed demos as the run never interrupted; the log is gone at the end."""
+    path, _, _ = lift_sources
+    kw = dict(env_kwargs={"horizon": 150}, workers=0, chunk_size=1, guarantee=False, seed=3, save_every=1)
+    whole = generate(path, 4, tmp_path / "a", task_spec("Lift"), **kw)
+
+    def interrupt(stats):
+        if stats["attempts"] == 2:
+            raise KeyboardInterrupt  # stands in for the kill: the finished chunks are on disk, nothing else ran
+
+    with pytest.raises(KeyboardInterrupt):
+        generate(path, 4, tmp_path / "b", task_spec("Lift"), progress=interrupt, **kw)
+    assert sorted(p.name for p in (tmp_path / "b" / ".chunks").glob("chunk_*.pt")) == ["chunk_000000.pt",
+                                                                                       "chunk_000001.pt"]
+    resumed = generate(path, 4, tmp_path / "b", task_spec("Lift"), resume=True, **kw)
+    keys = ("attempts", "successes", "env_steps", "episode_length_mean", "demos_written")
+    assert {k: resumed[k] for k in keys} == {k: whole[k] for k in keys} and whole["attempts"] == 4
+    for name in ("demo.hdf5", "demo_failed.hdf5"):
+        if (tmp_path / "a" / name).exists():
+            a, b = _datasets(tmp_path / "a" / name), _datasets(tmp_path / "b" / name)
+            assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a), name
+    assert not (tmp_path / "b" / ".chunks").exists()
+    with pytest.raises(ValueError, match="another generation job"):  # a log made with other options is not mixed in
+        with pytest.raises(KeyboardInterrupt):
+            generate(path, 4, tmp_path / "c", task_spec("Lift"), progress=interrupt, **kw)
+        generate(path, 4, tmp_path / "c", task_spec("Lift"), resume=True, **{**kw, "seed": 4})
+
+
 def test_ray_backend_reruns_the_chunk_of_a_worker_that_died(lift_sources, tmp_path):
     """The same generation as Ray tasks on a local Ray instance: the crashed task's chunk runs again."""
     ray = pytest.importorskip("ray")

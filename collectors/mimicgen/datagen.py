@@ -7,12 +7,19 @@ attempts are seeded by ``(seed, chunk)``, so a run's data does not depend on whi
 ran what, and a chunk lost with a dead worker is simply run again (and counted in
 ``stats["worker_failures"]``). Results are written atomically every ``save_every``
 successes and at the end, so an interrupted run leaves valid files.
+
+Order and resume. Finished chunks are folded into the outputs in chunk order, whatever order
+the workers finish them in, so the same seed gives the same files with any number of workers.
+Each finished chunk is also written to a log (``out/.chunks/``, removed when the run ends);
+``resume=True`` reads the log back instead of re-running those chunks, so a run killed at any
+moment and resumed writes the files, attempt counts and stats of the run never interrupted.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -250,6 +257,7 @@ def generate(
     method: str = "mimicgen",
     noise: float = 0.05,
     progress: Callable[[dict], None] | None = None,
+    resume: bool = False,
     die_on_chunks: Sequence[int] = (),
 ) -> dict:
     """Generate ``num_demos`` demos from the sources in ``sources`` into folder ``out``.
@@ -271,6 +279,8 @@ def generate(
         method: ``"mimicgen"``, or ``"demo_noise"`` (the baseline: replay a source's actions
             with ``noise`` from a new initial state).
         progress: called with the running stats after each chunk.
+        resume: continue the run in ``out`` from its chunk log (see the module docstring);
+            without it a stale log there is discarded.
 
     Returns:
         the stats (also written to ``stats.json``): attempts, successes, generation rate,
@@ -290,13 +300,16 @@ def generate(
     job = dict(sources=str(sources), env=spec.env, env_kwargs=env_kwargs, spec=spec, seed=seed, method=method,
                noise=noise, die_on_chunks=tuple(die_on_chunks))
     max_attempts = max_attempts or (20 * num_demos if guarantee else num_demos)
+    log = _ChunkLog(out / ".chunks", resume=resume, key=dict(job, die_on_chunks=(), spec=repr(spec), chunk=chunk_size))
     pool = _RayPool(workers, ray_address) if backend == "ray" else _LocalPool(workers)
     good, good_inds, bad, bad_inds = [], [], [], []
     stats: dict[str, Any] = dict(method=method, task=spec.env, num_sources=None, attempts=0, successes=0,
                                  worker_failures=0, workers=workers, backend=backend, seed=seed)
-    lengths, env_steps, t0, next_save = [], 0, time.perf_counter(), save_every
+    lengths, env_steps, t0, next_save = [], 0, time.perf_counter() - log.wall_s, save_every
     meta_out = {k: v for k, v in meta.items() if k != "demos"}
     chunks_sent, running = 0, {}
+    finished: dict[int, list] = {}  # chunks back from the workers, waiting for their turn
+    next_chunk = 0  # the next chunk to fold into the outputs
 
     def target_reached():
         return (len(good) >= num_demos) if guarantee else (stats["attempts"] >= num_demos)
@@ -309,32 +322,43 @@ def generate(
         retry = chunk is not None
         if chunk is None:
             chunk, chunks_sent = chunks_sent, chunks_sent + 1
+        if chunk in log:  # finished before the interruption: read back, not re-run
+            finished[chunk] = log.read(chunk)
+            return
         running[pool.submit(_run_chunk, retry_job if retry else job, chunk, chunk_size)] = chunk
+
+    def fold(results):
+        nonlocal env_steps
+        for ep, ok, inds, seconds in results:
+            if target_reached() or stats["attempts"] >= max_attempts:
+                break
+            stats["attempts"] += 1
+            env_steps += ep.batch_size[0]
+            if ok:
+                good.append(ep), good_inds.append(inds), lengths.append(ep.batch_size[0])
+            elif keep_failed and len(bad) < max_failed:
+                bad.append(ep), bad_inds.append(inds)
 
     try:
         in_flight = max(workers, 1) + 1  # every worker busy while one result travels back
         for _ in range(in_flight):
             send()
-        while running:
-            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+        while running or finished:
             lost = []
-            for fut in done:
-                chunk = running.pop(fut)
-                try:
-                    results = fut.result()
-                except lost_errors as e:  # a worker died: run its chunk again
-                    stats["last_worker_failure"] = f"chunk {chunk}: {type(e).__name__}"
-                    lost.append(chunk)
-                    continue
-                for ep, ok, inds, seconds in results:
-                    if target_reached() or stats["attempts"] >= max_attempts:
-                        break
-                    stats["attempts"] += 1
-                    env_steps += ep.batch_size[0]
-                    if ok:
-                        good.append(ep), good_inds.append(inds), lengths.append(ep.batch_size[0])
-                    elif keep_failed and len(bad) < max_failed:
-                        bad.append(ep), bad_inds.append(inds)
+            if next_chunk not in finished:
+                done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    chunk = running.pop(fut)
+                    try:
+                        finished[chunk] = fut.result()
+                    except lost_errors as e:  # a worker died: run its chunk again
+                        stats["last_worker_failure"] = f"chunk {chunk}: {type(e).__name__}"
+                        lost.append(chunk)
+                        continue
+                    log.write(chunk, finished[chunk], time.perf_counter() - t0)
+            while next_chunk in finished:  # in chunk order: the outputs do not depend on the workers' timing
+                fold(finished.pop(next_chunk))
+                next_chunk += 1
             if lost:
                 stats["worker_failures"] += 1
                 pool.restart()
@@ -349,10 +373,12 @@ def generate(
             if len(good) >= next_save and good:
                 _write(out / "demo.hdf5", good[:num_demos], meta_out, good_inds[:num_demos])
                 next_save = len(good) + save_every
-            busy = len(running)
+            busy = len(running) + len(finished)
             while busy < in_flight and not (target_reached() or stats["attempts"] + busy * chunk_size >= max_attempts):
                 send()
                 busy += 1
+            if target_reached():
+                finished.clear()  # chunks past the target are not folded
     finally:
         pool.close()
     if good:
@@ -363,6 +389,7 @@ def generate(
     stats["num_sources"] = len(meta.get("demos") or [])
     stats["demos_written"] = min(len(good), num_demos)
     (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+    log.remove()  # the run is complete: its files replace the log
     if guarantee and len(good) < num_demos:
         raise RuntimeError(f"generated {len(good)}/{num_demos} demos in {stats['attempts']} attempts (generation "
                            f"rate {stats['generation_rate']:.1%}); kept what succeeded in {out / 'demo.hdf5'}: raise "
@@ -392,3 +419,48 @@ def _fill_stats(stats: dict, good: list, lengths: list, env_steps: int, wall: fl
         env_steps=env_steps,
         env_steps_per_s=round(env_steps / wall, 1) if wall > 0 else 0.0,
     )
+
+
+class _ChunkLog:
+    """Finished chunks on disk, one ``chunk_NNNNNN.pt`` each (written atomically; plain tensors and
+    numbers, read with ``weights_only=True``), so a resumed run re-runs none of them.
+
+    ``key`` (the job: sources, env, spec, seed, chunk size) is stored beside them: a log made by
+    another job is refused on resume rather than mixed in.
+    """
+
+    def __init__(self, root: Path, *, resume: bool, key: dict) -> None:
+        self.root, self.wall_s = root, 0.0
+        key = json.dumps(key, sort_keys=True, default=str)
+        if root.exists() and not resume:
+            shutil.rmtree(root)  # a stale log from an interrupted run: this run starts afresh
+        if root.exists():
+            saved = (root / "job.json").read_text() if (root / "job.json").exists() else None
+            if saved != key:
+                raise ValueError(f"resume: {root} holds the chunks of another generation job (different sources, "
+                                 f"spec, seed or chunk size); resume with the first run's options, or drop --resume")
+        root.mkdir(parents=True, exist_ok=True)
+        (root / "job.json").write_text(key)
+        self.chunks = {int(p.stem.split("_")[1]): p for p in root.glob("chunk_*.pt")}
+        for p in self.chunks.values():
+            self.wall_s = max(self.wall_s, float(torch.load(p, weights_only=True)["wall_s"]))
+
+    def __contains__(self, chunk: int) -> bool:
+        return chunk in self.chunks
+
+    def write(self, chunk: int, results: list, wall_s: float) -> None:
+        from ...common import atomic_write
+
+        rows = [(ep.to_dict(), bool(ok), [int(i) for i in inds], float(sec)) for ep, ok, inds, sec in results]
+        path = self.root / f"chunk_{chunk:06d}.pt"
+        atomic_write(path, lambda f: torch.save({"results": rows, "wall_s": wall_s}, f))
+        self.chunks[chunk] = path
+
+    def read(self, chunk: int) -> list:
+        from tensordict import TensorDict
+
+        rows = torch.load(self.chunks[chunk], weights_only=True)["results"]
+        return [(TensorDict.from_dict(ep, batch_dims=1), ok, inds, sec) for ep, ok, inds, sec in rows]
+
+    def remove(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)
