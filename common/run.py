@@ -154,9 +154,18 @@ class RunOutputs:
             warnings.warn(f"--resume: {self.checkpoint_path} does not exist, so the run "
                           "restarts from step 0 and metrics logged before are dropped",
                           stacklevel=2)
-        self._warn_config_changes()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        _write_json(self.out_dir / "config.json", self.config)
+        self.changed_options = self._warn_config_changes()
+        try:  # fail here, before any work, where the folder cannot be written
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write(self.out_dir / ".write_probe", lambda f: f.write(b"")).unlink()
+        except OSError as err:
+            raise OSError(f"cannot write the run folder {self.out_dir} ({err.strerror or err}): pass --out a "
+                          "folder this user can write to") from err
+        # a resume with changed options rewrites config.json at its first checkpoint (not before the
+        # checkpoint has been loaded: a mismatch must leave the folder as it was)
+        self._config_pending = bool(self.changed_options) and ckpt is not None
+        if not self._config_pending:
+            _write_json(self.out_dir / "config.json", self.config)
         if logger == "csv":
             self._rewrite_csv_logs(self.out_dir / exp_name / "scalars")
             self.logger = CSVLogger(exp_name=exp_name, log_dir=str(self.out_dir))
@@ -187,14 +196,25 @@ class RunOutputs:
                 "something else. Move it away or pass another --out")
         return ckpt
 
-    def _warn_config_changes(self) -> None:
+    def _warn_config_changes(self) -> dict[str, tuple]:
         old_path = self.out_dir / "config.json"
         old = json.loads(old_path.read_text()) if old_path.exists() else self.config
-        changed = sorted(k for k in set(old) | set(self.config)
-                         if k != "resume" and old.get(k) != self.config.get(k))
+        changed = {k: (old.get(k), self.config.get(k)) for k in sorted(set(old) | set(self.config))
+                   if k != "resume" and old.get(k) != self.config.get(k)}
         if changed:
-            warnings.warn(f"resuming {self.out_dir} with changed options {changed}; "
+            warnings.warn(f"resuming {self.out_dir} with changed options {sorted(changed)}; "
                           "config.json now records the new values", stacklevel=3)
+        return changed
+
+    def state_mismatch(self, what: str, err: Exception) -> ValueError:
+        """The error for a checkpoint whose ``what`` does not load into this run (e.g. another network size):
+        it names the options changed since the checkpoint was written and the fix. Nothing was changed."""
+        changed = ", ".join(f"--{k.replace('_', '-')} {old!r} -> {new!r}" for k, (old, new) in self.changed_options.items()
+                            if k not in ("out", "total_env_steps", "steps")) or "none (was it written by another recipe?)"
+        first = str(err).strip().splitlines()[-1].strip() if str(err).strip() else type(err).__name__
+        return ValueError(f"resume: {self.checkpoint_path} does not fit this run's {what} ({first}). Options changed "
+                          f"since it was written: {changed}. Resume with the options in {self.out_dir / 'config.json'}, "
+                          "or pass another --out for a new run; nothing in the folder was changed")
 
     def _rewrite_csv_logs(self, scalars_dir: Path) -> None:
         """torchrl's CSVExperiment appends to ``scalars/<key>.csv``: rewrite those files
@@ -259,6 +279,9 @@ class RunOutputs:
         ckpt = {"format": _CKPT_FORMAT, "step": operator.index(step), "state": state,
                 "metrics": self._history, "wall_s": self.wall_s}
         atomic_write(self.checkpoint_path, lambda f: torch.save(ckpt, f))
+        if self._config_pending:
+            _write_json(self.out_dir / "config.json", self.config)
+            self._config_pending = False
         self._write_metrics_csv()
         self.logger.flush()
         return self.checkpoint_path
@@ -308,6 +331,9 @@ class RunOutputs:
             ``"checkpoint"`` when one was saved.
         """
         out = {**to_jsonable(dict(summary)), "config": self.config}
+        if self._config_pending:
+            _write_json(self.out_dir / "config.json", self.config)
+            self._config_pending = False
         out.setdefault("env_steps", self.env_steps)
         out.setdefault("wall_s", round(self.wall_s, 3))
         paths = {"summary": _write_json(self.out_dir / "summary.json", out),

@@ -81,7 +81,10 @@ def main(cfg: Config) -> dict:
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.steps, logger=cfg.logger, resume=cfg.resume)
     state = run.load_checkpoint()
     if state is not None:
-        actor.load_state_dict(state["actor"]), updater.load_state_dict(state["updater"])
+        try:
+            actor.load_state_dict(state["actor"]), updater.load_state_dict(state["updater"])
+        except (RuntimeError, KeyError, ValueError) as err:
+            raise run.state_mismatch("BC policy", err) from err
     history, t0 = list(state["history"]) if state else [], time.perf_counter()
     while run.env_steps < cfg.steps:  # "env_steps" counts gradient steps here: BC takes none in the env
         n = min(cfg.eval_every, cfg.steps - run.env_steps)

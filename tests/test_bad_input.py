@@ -118,3 +118,39 @@ def test_a_key_only_one_buffer_has_is_named_not_dropped_silently():
     with pytest.warns(UserWarning, match=r"\['nstep/steps'\] are in only one of the offline / online buffers"):
         batch = sampler.sample()
     assert sorted(batch.keys()) == ["is_demo", "observation"] and batch["is_demo"].sum() == 2
+
+
+def test_a_checkpoint_of_another_network_size_names_the_changed_option_and_changes_nothing(tmp_path):
+    from robozoo.common import parse_config
+    from robozoo.recipes import rlpd
+
+    out = tmp_path / "run"
+    args = ["--smoke", "--out", str(out), "--total-env-steps", "60", "--warmup-steps", "20", "--checkpoint-every", "50",
+            "--eval-every", "60", "--eval-episodes", "1", "--final-eval-episodes", "1", "--demos", "2", "--hidden", "32"]
+    rlpd.main(parse_config(rlpd.Config, args))
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    with pytest.warns(UserWarning, match="changed options"), pytest.raises(ValueError) as err:
+        rlpd.main(parse_config(rlpd.Config, [*args[:-1], "48", "--resume", "--total-env-steps", "100"]))
+    assert "does not fit" in str(err.value) and "--hidden 32 -> 48" in str(err.value)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before  # config.json still says 32
+
+
+def test_an_output_folder_that_cannot_be_written_is_named_before_any_work(tmp_path):
+    from robozoo.common import RunConfig, RunOutputs
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(OSError, match=r"cannot write the run folder .*pass --out"):
+        RunOutputs(blocker / "run", RunConfig(), total_env_steps=10)
+
+
+def test_a_ray_address_that_does_not_answer_is_named_at_once():
+    import socket
+
+    from robozoo.collectors.mimicgen.datagen import _check_ray_address
+
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(ConnectionError, match=r"no Ray cluster answers at '127.0.0.1:\d+'.*ray start --head"):
+        _check_ray_address(f"127.0.0.1:{port}", timeout=2.0)

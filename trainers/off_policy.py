@@ -156,9 +156,12 @@ class Trainer:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore :meth:`state_dict`'s output."""
-        self.updater.loss_module.load_state_dict(state["loss_module"])
-        self.updater.load_state_dict(state["updater"])
+        """Restore :meth:`state_dict`'s output (a checkpoint of other networks: a ValueError naming the changed options)."""
+        try:
+            self.updater.loss_module.load_state_dict(state["loss_module"])
+            self.updater.load_state_dict(state["updater"])
+        except (RuntimeError, KeyError, ValueError) as err:
+            raise self.run.state_mismatch("networks and optimisers", err) from err
         self.online.load_state_dict(state["online_buffer"])
         if state["policy"] is not None and isinstance(self.policy, nn.Module):
             self.policy.load_state_dict(state["policy"])
