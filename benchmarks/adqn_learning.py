@@ -14,6 +14,7 @@ Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
 ``pretrain_only``     ``--no-keep-demos``: pre-trained, demos dropped online
 ``adqn_no_priority``  ``--no-priority``: uniform replay
 ``adqn_1step``        ``--n-step 0``: one-step TD only (no DQfD n-step term)
+``adqn_margin_demos`` ``--margin-over demos``: the margin averaged over demo rows (issue 18)
 ====================  ==============================================================
 
 Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
@@ -24,7 +25,8 @@ from __future__ import annotations
 from learning_sweep import sweep
 
 VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only": ["--no-keep-demos"],
-            "adqn_no_priority": ["--no-priority"], "adqn_1step": ["--n-step", "0"]}
+            "adqn_no_priority": ["--no-priority"], "adqn_1step": ["--n-step", "0"],
+            "adqn_margin_demos": ["--margin-over", "demos"]}
 TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
 
 if __name__ == "__main__":

@@ -69,6 +69,10 @@ class RobozooEnv(EnvBase):
     arm_names: tuple[str, ...] = ()
     #: The options given to :func:`make_env`; with ``spec`` they rebuild this env.
     options: dict[str, Any]
+    #: Whether stepping a fresh, identically seeded copy through a run's actions puts it where the run was
+    #: (how a resumed Trainer run restores its env, trainers/off_policy.py). ``False`` for a real robot:
+    #: the arm cannot be rewound, and replaying would move it through every past action.
+    replayable: bool = True
 
     def _build_specs(
         self,

@@ -74,6 +74,7 @@ class BraccioReachEnv(RobozooEnv):
             if not val > 0:
                 raise EnvOptionError(f"{opt} must be > 0, got {val!r}")
         super().__init__(device=device, batch_size=[] if num_envs is None else [1])
+        self.replayable = not spec.startswith("real:")  # a resumed run must not drive the real arm through its past
         self.spec, self.arm, self.options = spec, BRACCIO_ARM, dict(options or {})
         self.robot, self.camera, self.T_base_cam, self.twin, self._fake = robot, camera, T_base_cam, twin, fake
         self.max_delta, self.tolerance, self.max_steps = float(max_delta), float(tolerance), int(max_steps)

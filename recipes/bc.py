@@ -19,7 +19,8 @@ from torchrl.envs import InitTracker, TransformedEnv
 
 from robozoo.agents import BCActor, BCLoss, BCPolicy, BCRNNActor
 from robozoo.collectors import evaluate
-from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
+from robozoo.common import (RunConfig, RunOutputs, apply_smoke, global_rng_state, parse_config, seed_everything,
+                            set_global_rng_state)
 from robozoo.envs import make_env
 from robozoo.replay import make_offline_buffer, make_sequence_buffer, read_demos
 from robozoo.trainers import Updater, pretrain
@@ -68,7 +69,6 @@ def main(cfg: Config) -> dict:
     if cfg.horizon is not None:
         options["horizon" if args["env_name"].startswith("robosuite:") else "max_steps"] = cfg.horizon
     env = TransformedEnv(make_env(args["env_name"], **options), InitTracker())  # is_init resets the RNN state
-    env.set_seed(cfg.seed + 1)
     obs_dim, act_dim = episodes[0]["observation"].shape[-1], episodes[0]["action"].shape[-1]
     if cfg.model == "bc_rnn":
         actor = BCRNNActor(obs_dim, act_dim, rnn_hidden=cfg.hidden, gmm_modes=cfg.gmm_modes)
@@ -83,6 +83,8 @@ def main(cfg: Config) -> dict:
     if state is not None:
         try:
             actor.load_state_dict(state["actor"]), updater.load_state_dict(state["updater"])
+            if "rng" in state:  # checkpoints written before exact resume hold none
+                set_global_rng_state(state["rng"])
         except (RuntimeError, KeyError, ValueError) as err:
             raise run.state_mismatch("BC policy", err) from err
     history, t0 = list(state["history"]) if state else [], time.perf_counter()
@@ -91,12 +93,13 @@ def main(cfg: Config) -> dict:
         metrics = pretrain(updater, sample, n, demo_only=False)
         run.advance(n)
         policy.reset()
+        env.set_seed(cfg.seed + 1 + len(history))  # per evaluation: a resumed run evaluates the same episodes
         # as robomimic's rollouts: an episode ends at its first success (batched zoo envs end there by themselves)
         result = evaluate(env, policy, cfg.eval_episodes, stop_on_success=not env.batch_size)
         history.append({"step": run.env_steps, "success_rate": result["success_rate"]})
         run.log({"loss/bc": float(metrics["loss/critic"]), "eval/success_rate": result["success_rate"]}, run.env_steps)
-        run.save_checkpoint({"actor": actor.state_dict(), "updater": updater.state_dict(), "history": history},
-                            run.env_steps)
+        run.save_checkpoint({"actor": actor.state_dict(), "updater": updater.state_dict(), "history": history,
+                             "rng": global_rng_state()}, run.env_steps)
     best = max(history, key=lambda h: h["success_rate"])
     summary = {"success_rate": history[-1]["success_rate"], "best_success_rate": best["success_rate"],
                "best_step": best["step"], "eval_history": history, "num_demos": len(episodes),

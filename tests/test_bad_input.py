@@ -154,3 +154,17 @@ def test_a_ray_address_that_does_not_answer_is_named_at_once():
         port = s.getsockname()[1]
     with pytest.raises(ConnectionError, match=r"no Ray cluster answers at '127.0.0.1:\d+'.*ray start --head"):
         _check_ray_address(f"127.0.0.1:{port}", timeout=2.0)
+
+
+def test_an_empty_replay_buffer_is_named_at_every_sampling_entry_point():
+    from robozoo.replay import make_offline_buffer
+    from robozoo.replay.mixing import SymmetricSampler, make_online_buffer
+    from robozoo.replay.prioritized import make_prioritized_buffer
+
+    with pytest.raises(RuntimeError, match="online buffer is empty.*collect some env steps"):
+        SymmetricSampler(None, make_online_buffer(100), batch_size=8, offline_ratio=0.0)()
+    with pytest.raises(ValueError, match="got no episodes"):
+        make_offline_buffer([], batch_size=8)
+    empty = make_prioritized_buffer(100, None, alpha=0.6, beta0=0.4, beta_steps=10, demo_bonus=1.0, batch_size=8)
+    with pytest.raises(RuntimeError, match="empty buffer.*preload demos"):
+        empty.sample()

@@ -215,9 +215,13 @@ class Trainer:
         env, B = self.env, (1 if len(self.env.batch_size) == 0 else self.env.batch_size[0])
         if self.env_steps == 0:
             self.evaluate()  # the untrained policy, so every curve starts at step 0
-        if self._replay is not None:
+        if self._replay is not None and getattr(env, "replayable", True):
             td, self._replay = self._replay_env(self._replay), None
         else:
+            if self._replay is not None:
+                warnings.warn(f"resume: {getattr(env, 'spec', type(env).__name__)} cannot be replayed (a real robot); "
+                              "the resumed run starts a new episode, so it is not the uninterrupted run", stacklevel=2)
+                self._replay = None
             td, self._ep_ret = env.reset(), torch.zeros(B)
         ep_ret, t0, steps0 = self._ep_ret, time.perf_counter(), self.env_steps
         metrics = self._metrics
