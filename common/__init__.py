@@ -7,6 +7,7 @@
 - :mod:`robozoo.common.run`: :class:`RunOutputs` (config.json, metrics.csv, torchrl
   logger, progress bar, atomic checkpoint.pt with resume, summary.json,
   learning_curve.png).
+- :mod:`robozoo.common.cluster`: Ray start-up (a dead address named in seconds, workers at nice 0).
 """
 
 from .config import (RunConfig, apply_smoke, config_to_dict, global_rng_state, parse_config, parse_env_options,

@@ -147,13 +147,13 @@ def test_an_output_folder_that_cannot_be_written_is_named_before_any_work(tmp_pa
 def test_a_ray_address_that_does_not_answer_is_named_at_once():
     import socket
 
-    from robozoo.collectors.mimicgen.datagen import _check_ray_address
+    from robozoo.common.cluster import check_ray_address
 
     with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     with pytest.raises(ConnectionError, match=r"no Ray cluster answers at '127.0.0.1:\d+'.*ray start --head"):
-        _check_ray_address(f"127.0.0.1:{port}", timeout=2.0)
+        check_ray_address(f"127.0.0.1:{port}", timeout=2.0)
 
 
 def test_an_empty_replay_buffer_is_named_at_every_sampling_entry_point():

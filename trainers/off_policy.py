@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from typing import Callable
+from typing import Callable, Iterator
 
 import torch
 from tensordict import TensorDictBase
@@ -74,6 +74,8 @@ class Trainer:
         writer: optional map from each step's transitions ``[B]`` to the rows written to
             ``online`` (e.g. :class:`~robozoo.replay.nstep.NStepWriter`, which holds rows back
             until their n-step window is complete); its ``state_dict`` is checkpointed.
+        collector: a :class:`~robozoo.trainers.collection.Collection` whose workers step copies of the env
+            (``--collector multiprocess|ray``); ``None``: this process steps ``env`` (``--collector local``).
         eval_seed: seed the eval env with ``eval_seed + k`` before the ``k``-th evaluation
             (``None``: the eval env's stream runs on across evaluations, which a resumed
             run cannot reproduce).
@@ -99,6 +101,7 @@ class Trainer:
         checkpoint_every: int = 10_000,
         writer: Callable[[TensorDictBase], TensorDictBase] | None = None,
         eval_seed: int | None = None,
+        collector=None,
     ) -> None:
         if len(env.batch_size) > 1:
             raise ValueError(f"Trainer expects an env with at most one batch dim, got batch_size={env.batch_size}")
@@ -114,7 +117,7 @@ class Trainer:
         self.history: list[dict] = []  # evaluation results, in order
         self.last_eval: dict | None = None
         self._keys = list(TRANSITION_KEYS)
-        self.writer, self.eval_seed = writer, eval_seed
+        self.writer, self.eval_seed, self.collector = writer, eval_seed, collector
         # the loop's state between env steps, checkpointed with the rest (see the module docstring)
         self._td: TensorDictBase | None = None
         self._ep_ret: torch.Tensor | None = None
@@ -212,9 +215,64 @@ class Trainer:
 
     def train(self) -> dict:
         """Run until ``total_env_steps``; returns the final evaluation."""
-        env, B = self.env, (1 if len(self.env.batch_size) == 0 else self.env.batch_size[0])
         if self.env_steps == 0:
             self.evaluate()  # the untrained policy, so every curve starts at step 0
+        steps = self._collected() if self.collector is not None else self._stepped()
+        t0, steps0, metrics = time.perf_counter(), self.env_steps, self._metrics
+        next_log = (self.env_steps // self.log_every + 1) * self.log_every
+        next_eval = (self.env_steps // self.eval_every + 1) * self.eval_every
+        next_ckpt = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
+        try:
+            for td in steps if self.env_steps < self.total_env_steps else ():
+                B = td.batch_size[0]  # one env step's transitions [B], acted by the policy of the last update
+                rows = td.select(*self._keys)
+                if self.writer is not None:
+                    rows = self.writer(rows)
+                if rows.batch_size[0]:
+                    self.online.extend(rows)
+                self.env_steps += B
+                self.run.advance(B)
+                if self._ep_ret is None or self._ep_ret.shape[0] != B:
+                    self._ep_ret = torch.zeros(B)
+                nxt, ep_ret = td.get("next"), self._ep_ret
+                ep_ret += nxt.get("reward").reshape(B)
+                done = nxt.get("done").reshape(B)
+                if done.any():
+                    self.episodes += int(done.sum())
+                    metrics["train/episode_return"] = float(ep_ret[done].mean())
+                    ep_ret[done] = 0.0
+                updating = self.env_steps >= self.warmup_steps and len(self.online) > 0  # a writer may hold rows back
+                if updating:
+                    for _ in range(B):
+                        out = self.updater.step(self.sampler)
+                if self.env_steps >= next_log:
+                    next_log += self.log_every
+                    if updating:
+                        metrics.update({k: float(v) for k, v in out.items()})
+                    metrics["train/sps"] = (self.env_steps - steps0) / (time.perf_counter() - t0)
+                    self.run.log(metrics, self.env_steps)
+                    metrics.clear()
+                if self.env_steps >= next_eval:
+                    next_eval += self.eval_every
+                    self.evaluate(self.final_eval_episodes if self.env_steps >= self.total_env_steps else None)
+                if self.env_steps >= next_ckpt:
+                    next_ckpt += self.checkpoint_every
+                    self._checkpoint()
+                if self.env_steps >= self.total_env_steps:
+                    break
+        finally:
+            steps.close()
+            if self.collector is not None:
+                self.collector.shutdown()  # the workers stop here
+        if self.last_eval is None or self.last_eval["env_steps"] != self.env_steps:
+            self.evaluate(self.final_eval_episodes)
+        self._checkpoint()
+        return self.last_eval
+
+    def _stepped(self) -> Iterator[TensorDictBase]:
+        """The local loop's env steps: act (random during warm-up), step, yield the transitions ``[B]``;
+        the next action is taken after the consumer's updates, with the updated policy."""
+        env, B = self.env, (1 if len(self.env.batch_size) == 0 else self.env.batch_size[0])
         if self._replay is not None and getattr(env, "replayable", True):
             td, self._replay = self._replay_env(self._replay), None
         else:
@@ -223,12 +281,7 @@ class Trainer:
                               "the resumed run starts a new episode, so it is not the uninterrupted run", stacklevel=2)
                 self._replay = None
             td, self._ep_ret = env.reset(), torch.zeros(B)
-        ep_ret, t0, steps0 = self._ep_ret, time.perf_counter(), self.env_steps
-        metrics = self._metrics
-        next_log = (self.env_steps // self.log_every + 1) * self.log_every
-        next_eval = (self.env_steps // self.eval_every + 1) * self.eval_every
-        next_ckpt = (self.env_steps // self.checkpoint_every + 1) * self.checkpoint_every
-        while self.env_steps < self.total_env_steps:
+        while True:
             if self.env_steps < self.warmup_steps:
                 td.set("action", env.action_spec.rand())
             else:
@@ -236,42 +289,18 @@ class Trainer:
                     td = self.policy(td)
             self._actions.append(td.get("action"))
             td, td_next = env.step_and_maybe_reset(td)
-            rows = td.select(*self._keys).reshape(-1)
-            if self.writer is not None:
-                rows = self.writer(rows)
-            if rows.batch_size[0]:
-                self.online.extend(rows)
-            self.env_steps += B
-            self.run.advance(B)
-            nxt = td.get("next")
-            ep_ret += nxt.get("reward").reshape(B)
-            done = nxt.get("done").reshape(B)
-            if done.any():
-                self.episodes += int(done.sum())
-                metrics["train/episode_return"] = float(ep_ret[done].mean())
-                ep_ret[done] = 0.0
-            updating = self.env_steps >= self.warmup_steps and len(self.online) > 0  # a writer may hold the first rows back
-            if updating:
-                for _ in range(B):
-                    out = self.updater.step(self.sampler)
-            td = self._td = td_next
-            if self.env_steps >= next_log:
-                next_log += self.log_every
-                if updating:
-                    metrics.update({k: float(v) for k, v in out.items()})
-                metrics["train/sps"] = (self.env_steps - steps0) / (time.perf_counter() - t0)
-                self.run.log(metrics, self.env_steps)
-                metrics.clear()
-            if self.env_steps >= next_eval:
-                next_eval += self.eval_every
-                self.evaluate(self.final_eval_episodes if self.env_steps >= self.total_env_steps else None)
-            if self.env_steps >= next_ckpt:
-                next_ckpt += self.checkpoint_every
-                self._checkpoint()
-        if self.last_eval is None or self.last_eval["env_steps"] != self.env_steps:
-            self.evaluate(self.final_eval_episodes)
-        self._checkpoint()
-        return self.last_eval
+            self._td = td_next
+            yield td.reshape(-1)
+            td = td_next
+
+    def _collected(self) -> Iterator[TensorDictBase]:
+        """The collector's batches ``[workers, T]``, one time slice ``[workers]`` at a time (so the n-step
+        writer sees each worker's steps in order); the workers get the new weights after every batch."""
+        self._replay = None  # the workers' episodes restart on resume (not replayed)
+        for batch in self.collector:
+            for t in range(batch.shape[1]):
+                yield batch[:, t]
+            self.collector.sync()
 
 
 class _ActionLog:

@@ -13,7 +13,7 @@ The config is an :class:`OffPolicyConfig`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from typing import Callable, Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -24,6 +24,7 @@ from ..collectors import observation_stats, prior_demos
 from ..common import RunConfig, RunOutputs, seed_everything
 from ..replay import episodes_to_transitions
 from ..replay.nstep import NStepWriter, add_nstep
+from .collection import Collection
 from .off_policy import Trainer
 from .update import Updater, tune_malloc
 
@@ -69,6 +70,14 @@ class OffPolicyConfig(RunConfig):
     """intra-op threads"""
     compile: bool = False
     """run the losses through torch.compile (cached on disk by torch; falls back to eager where compiling fails)"""
+    collector: Literal["local", "multiprocess", "ray"] = "local"
+    """who steps the env: this process (exactly resumable), or --workers processes / Ray actors (trainers/collection.py)"""
+    workers: int = 2
+    """env copies stepped in parallel by --collector multiprocess|ray"""
+    collect_steps: int = 25
+    """env steps per worker per collected batch (the policy the workers act with is at most one batch old)"""
+    ray_address: str | None = None
+    """an existing Ray cluster for --collector ray (default: a local Ray with --workers CPUs)"""
 
 
 class OffPolicyRun:
@@ -93,7 +102,7 @@ class OffPolicyRun:
     """
 
     def __init__(self, cfg: OffPolicyConfig, make_task: Callable[..., EnvBase], *, n_step: int = 0) -> None:
-        self.cfg, self.n_step = cfg, n_step
+        self.cfg, self.n_step, self.make_task = cfg, n_step, make_task
         seed_everything(cfg.seed)
         torch.set_num_threads(cfg.torch_threads)
         tune_malloc()
@@ -139,6 +148,10 @@ class OffPolicyRun:
         trainer = Trainer.from_config(cfg, self.env, policy, updater, sampler, online, self.run, eval_env=self.eval_env,
                                       eval_policy=eval_policy, writer=self.nstep_writer(), eval_seed=cfg.seed + 1,
                                       **trainer_options)
+        if cfg.collector != "local":  # workers step copies of the task with copies of the policy
+            trainer.collector = Collection(cfg.collector, self.make_task, policy, workers=cfg.workers,
+                                           steps=cfg.collect_steps, warmup_steps=trainer.warmup_steps,
+                                           ray_address=cfg.ray_address)
         trainer.summary = dict(summary or {})
         if self.state is not None:
             trainer.load_state_dict(self.state)

@@ -206,14 +206,10 @@ class _RayPool:
         except ImportError as e:
             raise ImportError("backend='ray' needs ray: pip install 'ray==2.53.0' (make venv installs it)") from e
         self.ray = ray
-        if address and not ray.is_initialized():
-            _check_ray_address(address)
         if not ray.is_initialized():
-            # Ray starts its workers at nice 15; on a machine doing anything else that starves them (a
-            # worker importing torch took 130 s beside two busy processes, 9 s at nice 0). They are the work here.
-            os.environ.setdefault("RAY_worker_niceness", "0")
-            ray.init(address=address, num_cpus=None if address else max(workers, 1), include_dashboard=False,
-                     log_to_driver=False)
+            from ...common.cluster import ray_init_options
+
+            ray.init(**ray_init_options(workers, address))
         self.remote = ray.remote(num_cpus=1, max_retries=0)(_run_chunk)
 
     def submit(self, fn, *args):
@@ -224,21 +220,6 @@ class _RayPool:
 
     def close(self):
         pass
-
-
-def _check_ray_address(address: str, timeout: float = 5.0) -> None:
-    """A ConnectionError naming the fix when nothing answers at a Ray ``host:port`` (``ray.init`` would retry
-    for minutes, printing only warnings); ``"auto"`` and addresses without a port are left to Ray."""
-    import socket
-
-    host, _, port = address.removeprefix("ray://").rpartition(":")
-    if not host or not port.isdigit():
-        return
-    try:
-        socket.create_connection((host, int(port)), timeout=timeout).close()
-    except OSError as err:
-        raise ConnectionError(f"no Ray cluster answers at {address!r} ({err}); start one there (ray start --head "
-                              "--port PORT), fix --ray-address, or leave it out for a local Ray") from None
 
 
 # ----------------------------------------------------------------------------- the run
