@@ -62,6 +62,8 @@ class Config(OffPolicyConfig):
     """Polyak rate of the target critics"""
     init_temperature: float = 0.1
     """initial SAC temperature alpha (the reference code: 1.0)"""
+    target_entropy: float | None = None
+    """the temperature's entropy target H; None: -|A|/2 (the reference code; SAC's heuristic is -|A|)"""
     reward_scale: float = 1.0
     """the TD target uses reward_scale * r + reward_bias (on offline and online data alike)"""
     reward_bias: float | None = None
@@ -104,7 +106,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
     critic = EnsembleCritic(obs_dim, env.action_spec.shape[-1], num_qs=cfg.num_qs, hidden=cfg.hidden,
                             depth=cfg.depth, layernorm=cfg.layernorm, obs_stats=obs_stats)
     loss = RLPDLoss(actor, critic, num_min_qs=cfg.num_min_qs, gamma=cfg.gamma, backup_entropy=cfg.backup_entropy,
-                    alpha_init=cfg.init_temperature, reward_scale=cfg.reward_scale,
+                    alpha_init=cfg.init_temperature, reward_scale=cfg.reward_scale, target_entropy=cfg.target_entropy,
                     reward_bias=(-1.0 if cfg.sparse else 0.0) if cfg.reward_bias is None else cfg.reward_bias)
     return actor, loss, Updater(loss, utd_ratio=cfg.utd_ratio, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile)
 

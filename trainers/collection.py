@@ -25,6 +25,7 @@ from __future__ import annotations
 from typing import Callable, Iterator
 
 from tensordict import TensorDictBase
+from torch import nn
 
 __all__ = ["COLLECTORS", "Collection"]
 
@@ -52,6 +53,7 @@ class Collection:
         if workers < 1 or steps < 1:
             raise ValueError(f"--workers and the steps per batch must be >= 1, got workers={workers}, steps={steps}")
         self.kind, self.policy, self.workers, self.frames_per_batch = kind, policy, workers, workers * steps
+        self._weights = isinstance(policy, nn.Module) and any(True for _ in policy.parameters())  # none: nothing to sync
         fns = [make_env] * workers
         if kind == "multiprocess":
             from torchrl.collectors import MultiSyncCollector
@@ -76,6 +78,8 @@ class Collection:
 
     def sync(self) -> None:
         """Send the policy's current weights to the workers (after an update round)."""
+        if not self._weights:
+            return
         if self.kind == "ray":
             self.collector.update_policy_weights_(self.policy)
         else:
