@@ -171,9 +171,12 @@ class Trainer:
         if state["writer"] is not None and hasattr(self.writer, "load_state_dict"):
             self.writer.load_state_dict(state["writer"])
         self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
-        set_global_rng_state(state["rng"])
-        self._metrics, self.summary = dict(state["pending_metrics"]), dict(state["summary"])
-        self._replay = state
+        if "rng" in state:
+            set_global_rng_state(state["rng"])
+        else:  # a checkpoint from before exact resume: torch's RNG only, and no action log to replay
+            torch.set_rng_state(state["torch_rng"])
+        self._metrics, self.summary = dict(state.get("pending_metrics", {})), dict(state.get("summary", self.summary))
+        self._replay = state if "env_actions" in state else None
 
     def _replay_env(self, state: dict) -> TensorDictBase:
         """Reset the (identically seeded) training env and step it through the checkpoint's action log."""
@@ -189,7 +192,7 @@ class Trainer:
             warnings.warn(f"resume: replaying the env's {len(self._actions)} logged actions ended {diff:.3g} away "
                           f"from the checkpoint's observation, so {type(env).__name__} is not deterministic; the run "
                           "continues from the replayed state and will differ from an uninterrupted one", stacklevel=3)
-        self._ep_ret = state["episode_return"].clone()
+        self._ep_ret = None if state["episode_return"] is None else state["episode_return"].clone()
         return td
 
     def _checkpoint(self) -> None:
@@ -281,6 +284,8 @@ class Trainer:
                               "the resumed run starts a new episode, so it is not the uninterrupted run", stacklevel=2)
                 self._replay = None
             td, self._ep_ret = env.reset(), torch.zeros(B)
+        if self._ep_ret is None:  # a checkpoint written before the first step
+            self._ep_ret = torch.zeros(B)
         while True:
             if self.env_steps < self.warmup_steps:
                 td.set("action", env.action_spec.rand())
