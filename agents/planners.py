@@ -376,6 +376,11 @@ class CMAESPlanner(MPCPlannerBase):
             ``escape_tol`` per step so that sooner wins. It costs ``R`` model calls per
             generation, but only on stalled states.
         escape_tol: the progress (reward units: metres for the arms) below which a step counts as stalled.
+        restarts: IPOP-CMA-ES (Auger & Hansen 2005) for the held-action search: rows whose best held path
+            still predicts a closest approach below ``restart_below`` are searched again, up to this many
+            times, each from a uniformly random mean with twice the previous population; the best plan over
+            all runs is kept. 0: one search.
+        restart_below: the predicted reward a held plan must reach to need no restart (the arms: ``-tolerance``).
         use_rollout: score with ``env.rollout`` even on a :class:`DynamicsModelEnv`.
         seed: seeds the search (``None``: torch's global RNG).
         reward_key, action_key: as for torchrl's planners.
@@ -384,7 +389,7 @@ class CMAESPlanner(MPCPlannerBase):
     def __init__(self, env: EnvBase, planning_horizon: int = 1, optim_steps: int = 15, population: int | None = 32, *,
                  sigma: float = 0.5, tol: float = 1e-3, backend: Literal["torch", "cma"] = "torch", use_rollout: bool = False,
                  escape_steps: int = 0, escape_tol: float = 1e-3, escape_when: Literal["stalled", "always"] = "stalled",
-                 seed: int | None = None, reward_key: NestedKey = ("next", "reward"), action_key: NestedKey = "action") -> None:
+                 restarts: int = 0, restart_below: float | None = None, seed: int | None = None, reward_key: NestedKey = ("next", "reward"), action_key: NestedKey = "action") -> None:
         super().__init__(env=env, action_key=action_key)
         if planning_horizon < 1 or optim_steps < 1:
             raise ValueError(f"CMAESPlanner: planning_horizon and optim_steps must be >= 1, got {planning_horizon}, {optim_steps}")
@@ -397,6 +402,11 @@ class CMAESPlanner(MPCPlannerBase):
             raise ValueError("CMAESPlanner: escape_steps must be >= 0 and needs the torch backend on a DynamicsModelEnv, got "
                              f"escape_steps={escape_steps}, backend={backend!r}, rollout scoring={self.use_rollout}")
         self.escape_steps, self.escape_tol, self.escape_when = escape_steps, escape_tol, escape_when
+        if restarts < 0 or (restarts and restart_below is None):
+            raise ValueError(f"CMAESPlanner: restarts must be >= 0 and need restart_below (the reward a plan must reach), "
+                             f"got restarts={restarts}, restart_below={restart_below}")
+        self.restarts, self.restart_below = restarts, restart_below
+        self.restarted = 0  # held searches run again by the IPOP restarts (a diagnostic)
         self.seed = seed
         self.generator = None if seed is None else torch.Generator().manual_seed(seed)
         self._calls = 0
@@ -465,16 +475,30 @@ class CMAESPlanner(MPCPlannerBase):
         A = action.shape[-1]
         low, high = self._low[:A], self._high[:A]
 
-        def held_path(c: Tensor) -> Tensor:  # c [b, λ, A] -> reward along the held path, less escape_tol per step [b, λ, R]
-            o = obs[idx][:, None].expand(len(idx), c.shape[1], obs.shape[-1])
+        def held_path(c: Tensor, rows: Tensor = idx) -> Tensor:  # c [b, λ, A] -> reward along the path, less escape_tol a step [b, λ, R]
+            o = obs[rows][:, None].expand(len(rows), c.shape[1], obs.shape[-1])
             r = env.imagine(o, c[:, :, None].expand(*c.shape[:2], R, A))
             return r - self.escape_tol * torch.arange(1, R + 1, dtype=r.dtype)
 
         mean = ((low + high) / 2).expand(len(idx), A)
         # score: the path's closest approach, sooner preferred
-        held, _ = cmaes_minimize(lambda c: -held_path(c).max(-1).values, mean, self.sigma, low=low, high=high,
+        held, f = cmaes_minimize(lambda c: -held_path(c).max(-1).values, mean, self.sigma, low=low, high=high,
                                  population=self.population, generations=self.optim_steps, tol=self.tol,
                                  generator=self.generator)
+        population = self.population or 32
+        for _ in range(self.restarts):  # IPOP: again where the plan falls short, from anywhere, with 2x the population
+            short = (-f < self.restart_below).nonzero().squeeze(-1)
+            if not len(short):
+                break
+            population *= 2
+            sub = idx[short]
+            start = low + (high - low) * torch.rand(len(sub), A, generator=self.generator, dtype=mean.dtype)
+            again, f_again = cmaes_minimize(lambda c, sub=sub: -held_path(c, sub).max(-1).values, start, self.sigma,
+                                            low=low, high=high, population=population, generations=self.optim_steps,
+                                            tol=self.tol, generator=self.generator)
+            better = f_again < f[short]
+            held[short[better]], f[short[better]] = again[better], f_again[better]
+            self.restarted += len(sub)
         self.escapes += len(idx)
         action = action.clone()
         action[idx] = held
@@ -563,6 +587,8 @@ class ArmSearch:
     """CMA-ES's initial step size (action units; the box is [-1, 1])"""
     escape_tol: float = 1e-4
     """the held path's score is its closest predicted approach less this per step (metres), so sooner wins ties"""
+    restarts: int = 0
+    """IPOP-CMA-ES restarts of a held search whose plan does not predict reaching the target (2x population each)"""
 
 
 def make_arm_planner(env: EnvBase, model_env: DynamicsModelEnv, search: ArmSearch = ArmSearch(), *, seed: int = 0):
@@ -582,7 +608,8 @@ def make_arm_planner(env: EnvBase, model_env: DynamicsModelEnv, search: ArmSearc
         hold = s.hold_steps if s.hold_steps is not None else math.ceil(max(arm.high - arm.low) / env.max_delta)
         planner = CMAESPlanner(model_env, planning_horizon=s.horizon, optim_steps=s.optim_steps, population=s.population,
                                sigma=s.sigma, escape_steps=hold, escape_tol=s.escape_tol,
-                               escape_when="always" if hold else "stalled", seed=seed)
+                               escape_when="always" if hold else "stalled", seed=seed,
+                               restarts=s.restarts, restart_below=-env.tolerance if s.restarts else None)
         return (HeldActionPolicy(planner, s.max_hold) if hold and s.max_hold > 1 else planner), planner
     from torchrl.modules.planners import CEMPlanner, MPPIPlanner
 
