@@ -1,9 +1,11 @@
 """hardware/: the Braccio protocol end to end against the fake board on a pty, and every safety limit."""
 
 import logging
+import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from robozoo.hardware import LIMITS, BraccioDriver, BraccioRobot, HardwareError, SafeRobot, SafetyLimits, braccio_fk
@@ -312,3 +314,178 @@ def test_braccio_env_bad_options():
         make_env("twin:braccio", camera="kinect")
     with pytest.raises(EnvOptionError, match="one arm: num_envs must be 1"):
         make_env("twin:braccio", camera="none", num_envs=4)
+
+
+# -- the OAK-D and RealSense adapters, against fakes of exactly the SDK calls they make ---------------
+
+class _Out:
+    def __init__(self, log, name):
+        self.log, self.name = log, name
+
+    def link(self, inp):
+        self.log.append(("link", self.name, inp))
+
+    def createOutputQueue(self):
+        return self.queue
+
+
+class _Queue:
+    def __init__(self, groups):
+        self.groups = list(groups)
+
+    def get(self, timeout):
+        return self.groups.pop(0) if self.groups else None  # depthai: None once the timeout passes
+
+
+class _Img:
+    def __init__(self, a):
+        self.a = a
+
+    def getFrame(self):
+        return self.a
+
+
+def _fake_depthai(rgb, depth_mm, fail=None):
+    import types
+
+    log = []
+    K = [[500.0, 0.0, 320.0], [0.0, 501.0, 200.0], [0.0, 0.0, 1.0]]
+
+    class Camera:
+        def build(self, socket):
+            log.append(("camera", socket))
+            return self
+
+        def requestOutput(self, size, type, fps=None):
+            log.append(("rgb_output", size, type))
+            return _Out(log, "rgb")
+
+    class StereoDepth:
+        PresetMode = types.SimpleNamespace(ROBOTICS="ROBOTICS")
+
+        def build(self, autoCreateCameras, presetMode, size, fps):
+            log.append(("stereo", autoCreateCameras, presetMode, size))
+            self.depth = _Out(log, "depth")
+            return self
+
+        def setDepthAlign(self, socket):
+            log.append(("align", socket))
+
+        def setOutputSize(self, w, h):
+            log.append(("depth_size", (w, h)))
+
+    class Sync:
+        inputs = {"rgb": "sync.rgb", "depth": "sync.depth"}
+
+        def __init__(self):
+            self.out = _Out(log, "sync")
+            self.out.queue = _Queue([{"rgb": _Img(rgb), "depth": _Img(depth_mm)}])
+
+    class Pipeline:
+        def __init__(self):
+            if fail:
+                raise RuntimeError(fail)
+
+        def create(self, kind):
+            return kind()
+
+        def getDefaultDevice(self):
+            calib = types.SimpleNamespace(getCameraIntrinsics=lambda socket, w, h: log.append(("K", socket, w, h)) or K)
+            return types.SimpleNamespace(readCalibration=lambda: calib)
+
+        def start(self):
+            log.append(("start",))
+
+        def stop(self):
+            log.append(("stop",))
+
+    dai = types.SimpleNamespace(Pipeline=Pipeline, node=types.SimpleNamespace(Camera=Camera, StereoDepth=StereoDepth,
+                                                                              Sync=Sync),
+                                CameraBoardSocket=types.SimpleNamespace(CAM_A="CAM_A"),
+                                ImgFrame=types.SimpleNamespace(Type=types.SimpleNamespace(RGB888i="RGB888i")))
+    return dai, log, np.array(K)
+
+
+def test_oakd_adapter_pairs_aligned_depth_in_metres_with_rgb_and_the_devices_K(monkeypatch):
+    from robozoo.hardware.cameras import make_camera
+
+    rgb = np.random.default_rng(0).integers(0, 255, (400, 640, 3), dtype=np.uint8)
+    depth_mm = np.full((400, 640), 1234, np.uint16)
+    depth_mm[0, :10] = 0  # no stereo match there
+    dai, log, K = _fake_depthai(rgb, depth_mm)
+    monkeypatch.setitem(sys.modules, "depthai", dai)
+    cam = make_camera("oakd", size=(640, 400), timeout_s=0.1)
+    cam.connect()
+    frame = cam.read()
+    assert np.array_equal(frame.rgb, rgb) and frame.rgb.dtype == np.uint8
+    assert frame.depth.dtype == np.float32 and np.allclose(frame.depth[1], 1.234) and (frame.depth[0, :10] == 0).all()
+    assert np.array_equal(frame.K, K)
+    assert ("align", "CAM_A") in log and ("K", "CAM_A", 640, 400) in log and ("depth_size", (640, 400)) in log
+    assert ("link", "rgb", "sync.rgb") in log and ("link", "depth", "sync.depth") in log
+    with pytest.raises(HardwareError, match="no frame pair in 0.1 s"):
+        cam.read()  # the queue is empty: the timeout is an error that says what to check
+    cam.disconnect()
+    assert log[-1] == ("stop",) and not cam.is_connected
+    dai, _, _ = _fake_depthai(rgb, depth_mm, fail="No available devices")
+    monkeypatch.setitem(sys.modules, "depthai", dai)
+    with pytest.raises(HardwareError, match="No available devices.*USB"):
+        make_camera("oakd").connect()
+
+
+def test_realsense_adapter_aligns_depth_to_colour_and_scales_it_by_the_depth_unit(monkeypatch):
+    import types
+
+    from robozoo.hardware.cameras import make_camera
+
+    log = []
+    rgb = np.random.default_rng(1).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    z16 = np.full((480, 640), 4000, np.uint16)
+    z16[5, 5] = 0
+    frameset = types.SimpleNamespace(get_color_frame=lambda: types.SimpleNamespace(get_data=lambda: rgb),
+                                     get_depth_frame=lambda: types.SimpleNamespace(get_data=lambda: z16))
+    intr = types.SimpleNamespace(fx=610.0, fy=611.0, ppx=321.0, ppy=239.0)
+    stream = types.SimpleNamespace(color="color", depth="depth")
+    fmt = types.SimpleNamespace(rgb8="rgb8", z16="z16")
+
+    class Config:
+        def enable_stream(self, *args):
+            log.append(("stream", *args))
+
+        def enable_device(self, serial):
+            log.append(("device", serial))
+
+    class Pipeline:
+        sets = [(True, frameset), (False, None)]
+
+        def start(self, config):
+            sensor = types.SimpleNamespace(get_depth_scale=lambda: 0.00025)  # a D405's unit: 0.25 mm
+            video = types.SimpleNamespace(get_intrinsics=lambda: intr)
+            return types.SimpleNamespace(get_device=lambda: types.SimpleNamespace(first_depth_sensor=lambda: sensor),
+                                         get_stream=lambda s: types.SimpleNamespace(as_video_stream_profile=lambda: video))
+
+        def try_wait_for_frames(self, timeout_ms):
+            return self.sets.pop(0)
+
+        def stop(self):
+            log.append(("stop",))
+
+    class Align:
+        def __init__(self, to):
+            log.append(("align", to))
+
+        def process(self, frames):
+            return frames
+
+    rs = types.SimpleNamespace(config=Config, pipeline=Pipeline, align=Align, stream=stream, format=fmt)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    cam = make_camera("realsense", serial="123", timeout_s=0.1)
+    cam.connect()
+    frame = cam.read()
+    assert ("stream", "color", 640, 480, "rgb8", 30) in log and ("stream", "depth", 640, 480, "z16", 30) in log
+    assert ("device", "123") in log and ("align", "color") in log
+    assert np.array_equal(frame.rgb, rgb) and np.allclose(frame.depth[0, 0], 1.0) and frame.depth[5, 5] == 0
+    assert np.array_equal(frame.K, [[610.0, 0, 321.0], [0, 611.0, 239.0], [0, 0, 1]])
+    with pytest.raises(HardwareError, match="no frames in 0.1 s"):
+        cam.read()
+    cam.disconnect()
+    assert log[-1] == ("stop",)
