@@ -1,5 +1,5 @@
 """recipes/adqn.py and recipes/ddpg.py --smoke: they train through the shared Trainer, beat a random policy
-(0 successes in 200 random episodes on zoo:kinova-reach, discrete and continuous), and resume exactly."""
+(0 successes in 200 random episodes on zoo:kinova-reach, discrete and continuous); their exact resume is tests/test_resume.py."""
 
 import json
 import subprocess
@@ -21,7 +21,9 @@ def _summary(out):
     return json.loads((out / "summary.json").read_text())
 
 
-def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_priorities(tmp_path):
+def test_adqn_smoke_pretrains_beats_random_and_checkpoints_its_epsilon_writer_and_priorities(tmp_path):
+    """The pre-trained policy beats random; the checkpoint holds ε, the n-step writer and the priorities
+    (that a resume continues them exactly is tests/test_resume.py's kill test)."""
     out = tmp_path / "adqn"
     proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "600")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -32,21 +34,11 @@ def test_adqn_smoke_pretrains_beats_random_and_resumes_with_its_epsilon_and_prio
     assert sum(round(h["success_rate"] * 10) for h in s["eval_history"]) >= 2, s["eval_history"]  # 10 episodes each
     state = torch.load(out / "checkpoint.pt", weights_only=True)["state"]
     writer = state["online_buffer"]["_writer"]
-    pending = sum(0 if rows is None else len(rows["observation"]) for rows in state["writer"]["pending"])  # n-step windows still open
-    assert 0 <= pending < 10 and state["writer"]["n"] == 10
-    assert writer["n_demo"] == s["demo_transitions"] and writer["write_count"] == s["demo_transitions"] + 600 - pending
-    eps_600 = float(state["policy"]["module.1.eps"])
-    priorities = state["online_buffer"]["_sampler"]
-    assert eps_600 < 0.1  # annealed from 0.1 after pre-training
-    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "900", "--resume")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    s = _summary(out)
-    assert [h["env_steps"] for h in s["eval_history"]] == [0, 500, 600, 900]
-    state = torch.load(out / "checkpoint.pt", weights_only=True)["state"]
-    assert float(state["policy"]["module.1.eps"]) < eps_600  # the schedule went on, not restarted at 0.1
     pending = sum(0 if rows is None else len(rows["observation"]) for rows in state["writer"]["pending"])
-    assert state["online_buffer"]["_writer"]["write_count"] == s["demo_transitions"] + 900 - pending  # none lost on resume
-    assert priorities is not None
+    assert 0 <= pending < 10 and state["writer"]["n"] == 10  # n-step windows still open
+    assert writer["n_demo"] == s["demo_transitions"] and writer["write_count"] == s["demo_transitions"] + 600 - pending
+    assert float(state["policy"]["module.1.eps"]) < 0.1  # annealed from 0.1 after pre-training
+    assert state["online_buffer"]["_sampler"] is not None  # the priorities
 
 
 @pytest.mark.parametrize("flags", [["--demos", "0"], ["--bc"], ["--no-keep-demos", "--no-priority"]])
