@@ -587,8 +587,9 @@ class ArmSearch:
     """CMA-ES's initial step size (action units; the box is [-1, 1])"""
     escape_tol: float = 1e-4
     """the held path's score is its closest predicted approach less this per step (metres), so sooner wins ties"""
-    restarts: int = 0
-    """IPOP-CMA-ES restarts of a held search whose plan does not predict reaching the target (2x population each)"""
+    restarts: int = 2
+    """IPOP-CMA-ES restarts of a held search whose plan does not predict reaching the target (2x population each;
+    ideal model 95 -> 99.5 %, GP 3-DoF 87 -> 94 %: docs/RESULTS.md, "MBRL")"""
 
 
 def make_arm_planner(env: EnvBase, model_env: DynamicsModelEnv, search: ArmSearch = ArmSearch(), *, seed: int = 0):
