@@ -440,8 +440,8 @@ class _ChunkLog:
         root.mkdir(parents=True, exist_ok=True)
         (root / "job.json").write_text(key)
         self.chunks = {int(p.stem.split("_")[1]): p for p in root.glob("chunk_*.pt")}
-        for p in self.chunks.values():
-            self.wall_s = max(self.wall_s, float(torch.load(p, weights_only=True)["wall_s"]))
+        wall = root / "wall_s"  # the elapsed time at the latest chunk, so a resume need not open every chunk here
+        self.wall_s = float(wall.read_text()) if self.chunks and wall.exists() else 0.0
 
     def __contains__(self, chunk: int) -> bool:
         return chunk in self.chunks
@@ -451,7 +451,8 @@ class _ChunkLog:
 
         rows = [(ep.to_dict(), bool(ok), [int(i) for i in inds], float(sec)) for ep, ok, inds, sec in results]
         path = self.root / f"chunk_{chunk:06d}.pt"
-        atomic_write(path, lambda f: torch.save({"results": rows, "wall_s": wall_s}, f))
+        atomic_write(path, lambda f: torch.save({"results": rows}, f))
+        atomic_write(self.root / "wall_s", lambda f: f.write(f"{wall_s:.3f}".encode()))
         self.chunks[chunk] = path
 
     def read(self, chunk: int) -> list:
