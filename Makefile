@@ -14,24 +14,18 @@ export PYTHONUNBUFFERED := 1
 
 venv: $(STAMP)
 
-# Order matters: torch first from the local CPU wheel, and every later line repeats
-# torch==2.13.0 so pip never swaps in a CUDA build. robosuite goes in with --no-deps
-# (it pins mink==0.0.5 / opencv-python, which it never imports). robomimic too (its reader
-# checks our files in the tests; its full deps pull torchvision, which only its models need).
+# Two pip calls, for time (was nine: 2.5 of make test's 10 minutes went to installing). One
+# resolve for everything that takes its dependencies, with torch pinned so pip takes the local
+# CPU wheel and never a CUDA build; then robosuite with --no-deps (it pins mink==0.0.5 /
+# opencv-python, which it never imports), and robomimic likewise (its reader checks our files
+# in the tests; its full deps pull torchvision, which only its models need).
 # robosuite-models: the PandaDexRH/LH and GR1 robots of DexMimicGen's tasks (robot files only).
-# ray: the MimicGen generator's cluster backend.
+# ray: the MimicGen generator's cluster backend. --no-compile: Python compiles what it
+# imports on first use, instead of pip compiling all of torch and ray up front.
 $(STAMP): pyproject.toml Makefile
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -q --upgrade pip
-	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q torch==2.13.0 torchrl==0.14.1 tensordict==0.14.3
-	$(PIP) install -q torch==2.13.0 mujoco==3.8.1 dm-control==1.0.41 mink==1.2.0 \
-	    opencv-python-headless "gymnasium[mujoco]==1.4.0" pytest quadprog
-	$(PIP) install -q --no-deps robosuite==1.5.2 robosuite-models==1.0.0
-	$(PIP) install -q --no-deps robomimic==0.3.0 six==1.17.0
-	$(PIP) install -q torch==2.13.0 ray==2.53.0
-	$(PIP) install -q torch==2.13.0 mujoco==3.8.1 numba scipy pillow termcolor tqdm
-	$(PIP) install -q torch==2.13.0 -e ".[test]"
+	$(PIP) install -q --no-compile torch==2.13.0 ray==2.53.0 quadprog -e ".[test]"
+	$(PIP) install -q --no-compile --no-deps robosuite==1.5.2 robosuite-models==1.0.0 robomimic==0.3.0 six==1.17.0
 	$(PY) -c "import torch, torchrl, robosuite, robozoo; assert torch.__version__.startswith('2.13.0'), torch.__version__"
 	touch $(STAMP)
 
