@@ -33,6 +33,7 @@ TASKS = {
     "robosuite:PickPlaceCan": {"horizon": 250},
     "robosuite:TwoArmLift": {"horizon": 200},
     "robosuite:TwoArmHandover": {"horizon": 300},
+    "robosuite:TwoArmTransport": {"horizon": 500},
 }
 
 

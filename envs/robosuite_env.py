@@ -139,9 +139,18 @@ def _handover_signals(env, grippers) -> _Signals:
 
 
 def _transport_signals(env, grippers) -> _Signals:
+    """Arm 0 takes the lid off the start bin and picks the payload (hammer) out of it while arm 1
+    moves the trash into the trash bin; arm 0 hands the hammer to arm 1, which puts it in the
+    target bin. The grasps are DexMimicGen's per-arm subtask ends; the two "in bin" checks are
+    robosuite's (contact with the bin's base)."""
+    t = env.transport
     return [
-        ("payload_in_target_bin", lambda: bool(env.transport.payload_in_target_bin)),
-        ("trash_in_trash_bin", lambda: bool(env.transport.trash_in_trash_bin)),
+        ("arm0_grasp_lid", _grasp(env, grippers[0], t.objects["lid"])),
+        ("arm0_grasp_payload", _grasp(env, grippers[0], t.payload)),
+        ("arm1_grasp_trash", _grasp(env, grippers[1], t.trash)),
+        ("trash_in_trash_bin", lambda: bool(t.trash_in_trash_bin)),
+        ("arm1_grasp_payload", _grasp(env, grippers[1], t.payload.handle_geoms)),
+        ("payload_in_target_bin", lambda: bool(t.payload_in_target_bin)),
     ]
 
 

@@ -76,6 +76,12 @@ def _two_arm_handover(env):
     return TwoArmHandoverExpert(env.controller_frames())
 
 
+def _two_arm_transport(env):
+    from .transport import TwoArmTransportExpert
+
+    return TwoArmTransportExpert(env.controller_frames())
+
+
 #: spec -> factory(env) -> expert module.
 EXPERTS: dict[str, Callable] = {
     "zoo:reach-2dof": _zoo,
@@ -92,6 +98,7 @@ EXPERTS: dict[str, Callable] = {
     "robosuite:NutAssemblySquare": _square_nut,
     "robosuite:TwoArmLift": _two_arm_lift,
     "robosuite:TwoArmHandover": _two_arm_handover,
+    "robosuite:TwoArmTransport": _two_arm_transport,
 }
 
 

@@ -163,6 +163,20 @@ def make_two_arm_lift_expert(env, **kwargs) -> TwoArmLiftExpert:
     return TwoArmLiftExpert(np.array(handles)[:, :3], env.controller_frames(), bar_axes=np.array(axes), **kwargs)
 
 
+def approach(eef: np.ndarray, point: np.ndarray, R: np.ndarray, *, hover: float, funnel: float,
+             close_tol: float) -> tuple[np.ndarray, float]:
+    """Funnel onto ``point`` from above with the hand at ``R`` (fingers open); close once there
+    (within ``close_tol`` in xy and z). The funnel's dead zone is half the tolerance (:func:`_funnel`)."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    xy = float(np.linalg.norm(eef[:2, 3] - point[:2]))
+    if xy < close_tol and abs(eef[2, 3] - point[2]) < close_tol:
+        T[:3, 3] = point
+        return T, 1.0
+    T[:3, 3] = point + [0.0, 0.0, _funnel(xy, hover, funnel, 0.5 * close_tol)]
+    return T, -1.0
+
+
 def _wrap(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -201,15 +215,7 @@ class TwoArmHandoverExpert(TensorDictModuleBase):
         self.grip0, self.grip1, self.hover, self.funnel, self.close_tol = grip0, grip1, hover, funnel, close_tol
 
     def _approach(self, eef: np.ndarray, point: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, float]:
-        """Funnel onto ``point`` from above (fingers open), close once there."""
-        T = np.eye(4)
-        T[:3, :3] = R
-        xy = float(np.linalg.norm(eef[:2, 3] - point[:2]))
-        if xy < self.close_tol and abs(eef[2, 3] - point[2]) < self.close_tol:
-            T[:3, 3] = point
-            return T, 1.0
-        T[:3, 3] = point + [0.0, 0.0, _funnel(xy, self.hover, self.funnel, 0.5 * self.close_tol)]
-        return T, -1.0
+        return approach(eef, point, R, hover=self.hover, funnel=self.funnel, close_tol=self.close_tol)
 
     def targets(self, eef: np.ndarray, hammer: np.ndarray, grasp: np.ndarray) -> list[tuple[np.ndarray, float]]:
         u = hammer[:3, 2].copy()  # the handle's axis, towards the head
