@@ -144,13 +144,17 @@ def _transport_signals(env, grippers) -> _Signals:
     target bin. The grasps are DexMimicGen's per-arm subtask ends; the two "in bin" checks are
     robosuite's (contact with the bin's base)."""
     t = env.transport
+    grasp0 = _grasp(env, grippers[0], t.payload)
     return [
         ("arm0_grasp_lid", _grasp(env, grippers[0], t.objects["lid"])),
-        ("arm0_grasp_payload", _grasp(env, grippers[0], t.payload)),
+        ("arm0_grasp_payload", grasp0),
         ("arm1_grasp_trash", _grasp(env, grippers[1], t.trash)),
         ("trash_in_trash_bin", lambda: bool(t.trash_in_trash_bin)),
         ("arm1_grasp_payload", _grasp(env, grippers[1], t.payload.handle_geoms)),
         ("payload_in_target_bin", lambda: bool(t.payload_in_target_bin)),
+        # not robosuite's: arm 0 holds the hammer 5 cm above the start bin's walls (where its carry
+        # to the hand-over may be replayed without the bridge turning the hammer inside the bin)
+        ("arm0_lift_payload", lambda: grasp0() and t.payload_pos[2] > env.table_offsets[0][2] + env.bin_size[2] + 0.05),
     ]
 
 

@@ -30,7 +30,8 @@ class Config(RunConfig):
     """Generate two-arm demos with DexMimicGen from a few scripted source demos."""
 
     task: str = "TwoArmLift"
-    """a built-in multi-arm spec: TwoArmLift, TwoArmLiftDex (dexterous hands), TwoArmHandover"""
+    """a built-in multi-arm spec: TwoArmLift, TwoArmLiftDex (dexterous hands), TwoArmLiftGR1 (humanoid),
+    TwoArmHandover, TwoArmTransport"""
     sources: str = "10"
     """source demos: a number of scripted demos to record, or a path to an HDF5 file with datagen info"""
     generate: int = 100
@@ -47,8 +48,8 @@ class Config(RunConfig):
     """worker processes, or Ray tasks"""
     max_attempts: int | None = None
     """give up after this many attempts (default 20 x --generate)"""
-    horizon: int = 300
-    """env steps per attempt at most"""
+    horizon: int | None = None
+    """env steps per attempt at most (default: the task spec's, 300; Transport 500)"""
     video: bool = True
     """write DIR/demo_0.mp4: the first generated demo, re-rendered"""
     out: str = "runs/dexmimicgen"
@@ -65,8 +66,9 @@ def main(cfg: Config) -> dict:
     spec = multi_arm_spec(cfg.task, mode=None if cfg.coordination == "default" else cfg.coordination,
                           ordering=cfg.ordering)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
-    path = sources_file(cfg.sources, spec, out, horizon=cfg.horizon, seed=cfg.seed)
-    env_kwargs = {**spec.env_kwargs, "horizon": cfg.horizon}
+    horizon = cfg.horizon or spec.horizon
+    path = sources_file(cfg.sources, spec, out, horizon=horizon, seed=cfg.seed)
+    env_kwargs = {**spec.env_kwargs, "horizon": horizon}
     stats = generate(path, cfg.generate, out, spec, env_kwargs=env_kwargs, workers=cfg.workers,
                      backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
                      progress=progress_logger(run, cfg.generate), guarantee=not cfg.smoke, resume=cfg.resume)

@@ -14,7 +14,7 @@ Success: the payload in the target bin and the trash in the trash bin. What each
 
 Stateless, like the other two-arm experts: each step's targets come from the TensorDict alone
 (``eef_pose``, ``object_poses`` in the env's order ``payload, trash, start_bin, target_bin,
-trash_bin, lid``, and the six ``subtask_signals``), so a perturbed step is recovered from. The
+trash_bin, lid``, and ``subtask_signals``), so a perturbed step is recovered from. The
 phases are read off the signals and the objects' places (the lid is *away* once it is 10 cm from
 the start bin; the trash is *dropped* once it is over the trash bin, within 12 cm of its centre). Each arm's action is
 built in its own controller frame (:func:`~robozoo.collectors.mimicgen.poses.action_from_target`).
@@ -33,7 +33,7 @@ from .two_arm import _across, _rz, _wrap, approach
 __all__ = ["TwoArmTransportExpert"]
 
 PAYLOAD, TRASH, START_BIN, TARGET_BIN, TRASH_BIN, LID = range(6)
-LID_GRASP, PAYLOAD_GRASP0, TRASH_GRASP, TRASH_IN, PAYLOAD_GRASP1, PAYLOAD_IN = range(6)
+LID_GRASP, PAYLOAD_GRASP0, TRASH_GRASP, TRASH_IN, PAYLOAD_GRASP1, PAYLOAD_IN = range(6)  # (7th: arm0_lift_payload)
 
 
 def _pose(R: np.ndarray, p) -> np.ndarray:

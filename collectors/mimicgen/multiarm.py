@@ -85,6 +85,7 @@ class MultiArmSpec:
         select_src_per_subtask: a new pick for every subtask (coordinated pairs still share one).
         env_kwargs: options of ``make_env(env, ...)`` the task needs (robots, their start pose),
             used to record the sources; generation then rebuilds the env from the sources' file.
+        horizon: env steps an attempt (and a source demo) may take: the recipes' default.
     """
 
     env: str
@@ -94,6 +95,7 @@ class MultiArmSpec:
     select_src_per_arm: bool = False
     select_src_per_subtask: bool = False
     env_kwargs: dict = dataclasses.field(default_factory=dict, hash=False)
+    horizon: int = 300
 
     def __post_init__(self):
         self.arm_specs  # each arm's list is a valid single-arm spec
@@ -386,6 +388,26 @@ MULTI_ARM_TASKS: dict[str, MultiArmSpec] = {
          (Subtask(None, "arm0_grasp_hammer"), Subtask(None, "arm1_grasp_handle"), Subtask(None))),
         coordination=(Coordination((0, 1), (1, 1), "replay"),),
         ordering=(Ordering((0, 0), (1, 1)), Ordering((1, 1), (0, 2))),
+    ),
+    # the paper's Transport, all three kinds in one task. In parallel: arm 0 takes the lid off (relative
+    # to the lid), grasps the hammer in the start bin (relative to the hammer) and lifts it clear of the
+    # walls (relative to the hammer again, so the bridge into the replayed carry turns it in the air, not
+    # in the bin); arm 1 grasps the trash (relative to it) and drops it in the trash bin (relative to
+    # that bin). Coordinated: the hand-over, replayed where it happened (both end at arm 1's grasp).
+    # Ordered: arm 0 lets go only once arm 1 holds it. Then arm 1 puts it in the target bin (relative to
+    # that bin) while arm 0 backs off.
+    "TwoArmTransport": MultiArmSpec(
+        "robosuite:TwoArmTransport",
+        ((Subtask("transport_start_bin_lid", "arm0_grasp_lid", (5, 10), **_nn()),
+          Subtask("payload", "arm0_grasp_payload", (5, 10), **_nn()),
+          Subtask("payload", "arm0_lift_payload"),
+          Subtask(None, "arm1_grasp_payload"), Subtask(None)),
+         (Subtask("trash", "arm1_grasp_trash", (5, 10), **_nn()),
+          Subtask("transport_trash_bin", "trash_in_trash_bin"),
+          Subtask(None, "arm1_grasp_payload"), Subtask("transport_target_bin"))),
+        coordination=(Coordination((0, 3), (1, 2), "replay"),),
+        ordering=(Ordering((1, 2), (0, 4)),),
+        horizon=500,  # the sources take 300-460 steps
     ),
 }
 
