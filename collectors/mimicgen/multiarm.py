@@ -401,12 +401,13 @@ MULTI_ARM_TASKS: dict[str, MultiArmSpec] = {
         ((Subtask("transport_start_bin_lid", "arm0_grasp_lid", (5, 10), **_nn()),
           Subtask("payload", "arm0_grasp_payload", (5, 10), **_nn()),
           Subtask("payload", "arm0_lift_payload"),
-          Subtask(None, "arm1_grasp_payload"), Subtask(None)),
+          Subtask("payload", "arm1_grasp_payload"), Subtask(None)),
          (Subtask("trash", "arm1_grasp_trash", (5, 10), **_nn()),
           Subtask("transport_trash_bin", "trash_in_trash_bin"),
-          Subtask(None, "arm1_grasp_payload"), Subtask("transport_target_bin"))),
-        coordination=(Coordination((0, 3), (1, 2), "replay"),),
+          Subtask("payload", "arm1_grasp_payload"), Subtask("transport_target_bin"))),
+        coordination=(Coordination((0, 3), (1, 2), "replay"),),  # --coordination transform: Δ from the hammer
         ordering=(Ordering((1, 2), (0, 4)),),
+        select_src_per_subtask=True,  # the lid's pose does not vary: the hammer's subtask picks by the hammer
         horizon=500,  # the sources take 300-460 steps
     ),
 }
