@@ -191,3 +191,22 @@ def test_dexmimicgen_recipe_smoke_on_two_arm_lift(tmp_path):
         demo = f["data/demo_0"]
         assert sorted(demo["datagen_info/eef_pose"]) == ["robot0_right", "robot1_right"]  # one group per arm
         assert demo["src_demo_inds"].shape[0] == 2  # each arm's lane picked its sources
+
+
+def test_per_arm_source_indices_of_unequal_subtask_counts_survive_the_chunk_log_and_the_file(tmp_path):
+    """Transport's arms have 5 and 4 subtasks: the per-arm picks are stored [n_arms, S_max], -1 padded
+    (the chunk log once cast each arm's list to int and crashed every multi-arm run)."""
+    import h5py
+
+    from robozoo.collectors.mimicgen.datagen import _ChunkLog, _write, src_inds_array
+
+    assert src_inds_array([3, 1]).tolist() == [3, 1]
+    ragged = [[0, 2, 2, 5, 5], [1, 1, 5, 7]]
+    assert src_inds_array(ragged).tolist() == [[0, 2, 2, 5, 5], [1, 1, 5, 7, -1]]
+    log = _ChunkLog(tmp_path / "run", resume=False, key={"job": 1})
+    log.write(0, [(_two_arm_episode(), True, ragged, 1.5)], 1.5)
+    [(ep, ok, inds, sec)] = log.read(0)
+    assert ok and sec == 1.5 and inds == [[0, 2, 2, 5, 5], [1, 1, 5, 7, -1]]
+    _write(tmp_path / "demo.hdf5", [ep], {"env_args": {}, "arm_names": ["robot0_right", "robot1_right"]}, [inds])
+    with h5py.File(tmp_path / "demo.hdf5", "r") as f:
+        assert f["data/demo_0/src_demo_inds"][()].tolist() == [[0, 2, 2, 5, 5], [1, 1, 5, 7, -1]]

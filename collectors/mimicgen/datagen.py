@@ -223,6 +223,17 @@ class _RayPool:
 
 
 # ----------------------------------------------------------------------------- the run
+def src_inds_array(inds) -> np.ndarray:
+    """An attempt's ``src_demo_inds`` as stored: one source per subtask (``[S]``), or per arm
+    (``[n_arms, S_max]``, -1 after an arm's last subtask: arms may have different subtask counts)."""
+    if len(inds) and isinstance(inds[0], (list, tuple, np.ndarray)):
+        out = np.full((len(inds), max(map(len, inds), default=0)), -1, dtype=np.int64)
+        for k, row in enumerate(inds):
+            out[k, :len(row)] = row
+        return out
+    return np.asarray(inds, dtype=np.int64)
+
+
 def _write(path: Path, episodes: list, meta: dict, inds: list[list[int]]) -> None:
     """Atomically (re)write a generated-demo file: robomimic layout + datagen_info + src_demo_inds."""
     from ...replay import write_demos
@@ -231,7 +242,7 @@ def _write(path: Path, episodes: list, meta: dict, inds: list[list[int]]) -> Non
     write_demos(tmp, episodes, meta)
     with h5py.File(tmp, "r+") as f:
         for i, ind in enumerate(inds):
-            f[f"data/demo_{i}"].create_dataset("src_demo_inds", data=np.asarray(ind, dtype=np.int64))
+            f[f"data/demo_{i}"].create_dataset("src_demo_inds", data=src_inds_array(ind))
     os.replace(tmp, path)
 
 
@@ -449,7 +460,7 @@ class _ChunkLog:
     def write(self, chunk: int, results: list, wall_s: float) -> None:
         from ...common import atomic_write
 
-        rows = [(ep.to_dict(), bool(ok), [int(i) for i in inds], float(sec)) for ep, ok, inds, sec in results]
+        rows = [(ep.to_dict(), bool(ok), src_inds_array(inds).tolist(), float(sec)) for ep, ok, inds, sec in results]
         path = self.root / f"chunk_{chunk:06d}.pt"
         atomic_write(path, lambda f: torch.save({"results": rows}, f))
         atomic_write(self.root / "wall_s", lambda f: f.write(f"{wall_s:.3f}".encode()))
