@@ -210,3 +210,28 @@ def test_per_arm_source_indices_of_unequal_subtask_counts_survive_the_chunk_log_
     _write(tmp_path / "demo.hdf5", [ep], {"env_args": {}, "arm_names": ["robot0_right", "robot1_right"]}, [inds])
     with h5py.File(tmp_path / "demo.hdf5", "r") as f:
         assert f["data/demo_0/src_demo_inds"][()].tolist() == [[0, 2, 2, 5, 5], [1, 1, 5, 7, -1]]
+
+
+@pytest.mark.parametrize("mode", ["transform", "translate", "replay"])
+def test_the_coordination_delta_of_each_mode_on_a_moved_and_turned_object(mode):
+    """transform: T_now T_src^-1; translate: the object's displacement p_now - p_src alone (it once kept
+    T_now T_src^-1's translation, which swings p_src about the world origin when the object turned);
+    replay: I."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from robozoo.collectors.mimicgen.multiarm import MultiArmPolicy
+
+    c, s = np.cos(0.5), np.sin(0.5)
+    src, now = np.eye(4), np.eye(4)
+    src[:3, 3] = [0.6, -0.4, 0.8]
+    now[:3, :3], now[:3, 3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]], [0.62, -0.37, 0.8]
+    poses = np.stack([np.eye(4)] * 3 + [src] * 3)[:, None]  # [T, n_obj = 1, 4, 4]: the segment starts at step 3
+    lane = SimpleNamespace(object_index=[None, 0], bounds=[[(0, 3), (3, 6)]], sources=[SimpleNamespace(object_poses=poses)])
+    delta = MultiArmPolicy._delta(SimpleNamespace(lanes=[lane]), Coordination((0, 1), (1, 1), mode), 0, now[None])
+    expected = {"transform": now @ np.linalg.inv(src), "replay": np.eye(4)}.get(mode)
+    if mode == "translate":
+        expected = np.eye(4)
+        expected[:3, 3] = [0.02, 0.03, 0.0]
+    np.testing.assert_allclose(delta, expected, atol=1e-12)

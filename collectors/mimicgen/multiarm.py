@@ -296,8 +296,9 @@ class MultiArmPolicy(TensorDictModuleBase):
             return np.eye(4)
         start = lane.bounds[j][c.a[1]][0]
         delta = objects[k] @ np.linalg.inv(lane.sources[j].object_poses[start, k])
-        if c.mode == "translate":
-            delta[:3, :3] = np.eye(3)
+        if c.mode == "translate":  # the object's displacement alone: p_now - p_src (not R_now R_src^T's lever arm)
+            delta = np.eye(4)
+            delta[:3, 3] = objects[k][:3, 3] - lane.sources[j].object_poses[start, k][:3, 3]
         return delta
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -400,14 +401,17 @@ MULTI_ARM_TASKS: dict[str, MultiArmSpec] = {
         "robosuite:TwoArmTransport",
         ((Subtask("transport_start_bin_lid", "arm0_grasp_lid", (5, 10), **_nn()),
           Subtask("payload", "arm0_grasp_payload", (5, 10), **_nn()),
-          Subtask("payload", "arm0_lift_payload"),
-          Subtask("payload", "arm1_grasp_payload"), Subtask(None)),
+          Subtask("payload", "arm0_lift_payload", **_nn()),
+          Subtask("payload", "arm1_grasp_payload", **_nn()), Subtask(None)),
          (Subtask("trash", "arm1_grasp_trash", (5, 10), **_nn()),
           Subtask("transport_trash_bin", "trash_in_trash_bin"),
           Subtask("payload", "arm1_grasp_payload"), Subtask("transport_target_bin"))),
         coordination=(Coordination((0, 3), (1, 2), "replay"),),  # --coordination transform: Δ from the hammer
         ordering=(Ordering((1, 2), (0, 4)),),
-        select_src_per_subtask=True,  # the lid's pose does not vary: the hammer's subtask picks by the hammer
+        # a new pick per subtask, by the hammer for the hammer's: it lies head to +y or to -y, and a
+        # segment from a source whose hammer lay the other way turns the hand half a turn about it
+        # (measured: picked at random, the hand-over pair handed the hammer over head first; 4/24)
+        select_src_per_subtask=True,
         horizon=500,  # the sources take 300-460 steps
     ),
 }
