@@ -155,6 +155,10 @@ def _transport_signals(env, grippers) -> _Signals:
         # not robosuite's: arm 0 holds the hammer 5 cm above the start bin's walls (where its carry
         # to the hand-over may be replayed without the bridge turning the hammer inside the bin)
         ("arm0_lift_payload", lambda: grasp0() and t.payload_pos[2] > env.table_offsets[0][2] + env.bin_size[2] + 0.05),
+        # not robosuite's: arm 0's grip site 9 cm from the hammer's centre, not touching it (after the
+        # hand-over: its fingers are clear, so arm 1 may carry the hammer off without a tug)
+        ("arm0_clear_payload", lambda: not grasp0() and env._gripper_to_target(
+            grippers[0], t.payload.root_body, target_type="body", return_distance=True) > 0.09),
     ]
 
 

@@ -35,7 +35,7 @@ def _scene(eef0=(0.0, -0.35, 1.01), eef1=(0.0, 0.35, 1.0), lid=(0.2, -0.45, 0.97
     hammer_R = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # lying, its z axis (the handle, towards the head) along -y
     objects = [_pose(hammer, hammer_R), _pose(trash, np.eye(3)), _pose((0.2, -0.45, 0.806), np.eye(3)),
                _pose((-0.2, 0.45, 0.806), np.eye(3)), _pose((0.2, 0.45, 0.806), np.eye(3)), _pose(lid, np.eye(3))]
-    sig = np.zeros(7, dtype=bool)
+    sig = np.zeros(8, dtype=bool)
     sig[list(signals)] = True
     return TensorDict({"eef_pose": torch.tensor(np.stack([_pose(eef0), _pose(eef1)]), dtype=torch.float32),
                        "object_poses": torch.tensor(np.stack(objects), dtype=torch.float32),
@@ -106,7 +106,7 @@ def test_the_spec_has_all_three_kinds_and_names_the_envs_signals():
     objects = ("payload", "trash", "transport_start_bin", "transport_target_bin", "transport_trash_bin",
                "transport_start_bin_lid")
     signals = ("arm0_grasp_lid", "arm0_grasp_payload", "arm1_grasp_trash", "trash_in_trash_bin", "arm1_grasp_payload",
-               "payload_in_target_bin", "arm0_lift_payload")
+               "payload_in_target_bin", "arm0_lift_payload", "arm0_clear_payload")
     spec.check(objects, signals, 2)  # the env's names (tests/test_robosuite.py checks them against robosuite)
     with pytest.raises(ValueError):
         spec.check(objects, signals[:-1], 2)
@@ -120,7 +120,8 @@ def test_the_env_names_and_the_expert_solve_transport():
 
     env = make_env("robosuite:TwoArmTransport", horizon=500)
     assert env.subtask_names == ("arm0_grasp_lid", "arm0_grasp_payload", "arm1_grasp_trash", "trash_in_trash_bin",
-                                 "arm1_grasp_payload", "payload_in_target_bin", "arm0_lift_payload")
+                                 "arm1_grasp_payload", "payload_in_target_bin", "arm0_lift_payload",
+                                 "arm0_clear_payload")
     env.set_seed(1)
     expert, td = make_expert(env), env.reset()
     for _ in range(500):

@@ -396,18 +396,20 @@ MULTI_ARM_TASKS: dict[str, MultiArmSpec] = {
     # in the bin); arm 1 grasps the trash (relative to it) and drops it in the trash bin (relative to
     # that bin). Coordinated: the hand-over, replayed where it happened (both end at arm 1's grasp).
     # Ordered: arm 0 lets go only once arm 1 holds it. Then arm 1 puts it in the target bin (relative to
-    # that bin) while arm 0 backs off.
+    # that bin) only once arm 0's fingers are clear of the hammer (ordering: without it, a place
+    # segment from one source and a release from another pulled the hammer out of a closing hand,
+    # 19 of 52 attempts), while arm 0 backs off.
     "TwoArmTransport": MultiArmSpec(
         "robosuite:TwoArmTransport",
         ((Subtask("transport_start_bin_lid", "arm0_grasp_lid", (5, 10), **_nn()),
           Subtask("payload", "arm0_grasp_payload", (5, 10), **_nn()),
           Subtask("payload", "arm0_lift_payload", **_nn()),
-          Subtask("payload", "arm1_grasp_payload", **_nn()), Subtask(None)),
+          Subtask("payload", "arm1_grasp_payload", **_nn()), Subtask(None, "arm0_clear_payload"), Subtask(None)),
          (Subtask("trash", "arm1_grasp_trash", (5, 10), **_nn()),
           Subtask("transport_trash_bin", "trash_in_trash_bin"),
           Subtask("payload", "arm1_grasp_payload"), Subtask("transport_target_bin"))),
         coordination=(Coordination((0, 3), (1, 2), "replay"),),  # --coordination transform: Δ from the hammer
-        ordering=(Ordering((1, 2), (0, 4)),),
+        ordering=(Ordering((1, 2), (0, 4)), Ordering((0, 4), (1, 3))),
         # a new pick per subtask, by the hammer for the hammer's: it lies head to +y or to -y, and a
         # segment from a source whose hammer lay the other way turns the hand half a turn about it
         # (measured: picked at random, the hand-over pair handed the hammer over head first; 4/24)
