@@ -206,3 +206,37 @@ def test_prepare_adds_the_datagen_info_a_foreign_file_lacks(lift_sources, tmp_pa
     (src,), _ = load_sources(path, task_spec("Lift"))
     np.testing.assert_allclose(src.target_pose, sources[0]["target_pose"].double().numpy(), atol=1e-5)
     np.testing.assert_allclose(src.object_poses, sources[0]["object_poses"].double().numpy(), atol=1e-5)
+
+
+def test_a_killed_generator_leaves_no_worker_running(tmp_path):
+    """SIGKILL the process that owns the local pool mid-chunk: its worker exits within seconds
+    instead of generating on for nothing (it used to: orphans at full CPU 40 minutes later)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text("import os, time\n"
+                      "from robozoo.collectors.mimicgen.datagen import _LocalPool\n"
+                      "if __name__ == '__main__':\n"
+                      "    pool = _LocalPool(1)\n"
+                      "    print(pool.submit(os.getpid).result(), flush=True)\n"
+                      "    pool.submit(time.sleep, 600)\n"
+                      "    time.sleep(600)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    time.sleep(0.5)  # the sleep task is in the worker
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        raise AssertionError(f"worker {worker} still running 15 s after its parent was killed")

@@ -164,6 +164,20 @@ def _run_chunk(job: dict, chunk: int, n: int) -> list[tuple]:
     return out
 
 
+def _exit_with_parent(parent: int) -> None:
+    """A worker's initializer: exit once the process that started it is gone. A generator killed by
+    SIGTERM/SIGKILL runs no cleanup, and its spawn workers went on generating for nothing (found:
+    two orphans still at full CPU 40 minutes after their parents were killed)."""
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
 class _LocalPool:
     """Chunks on a ProcessPoolExecutor (or inline with 0 workers), restarted if a worker dies."""
 
@@ -174,7 +188,8 @@ class _LocalPool:
     def _new(self):
         import multiprocessing as mp
 
-        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_exit_with_parent,
+                                   initargs=(os.getpid(),))
 
     def submit(self, fn, *args):
         if self.pool is None:
