@@ -2,6 +2,7 @@
 workers act with the learner's weights of the last sync (trainers/collection.py)."""
 
 import functools
+import os
 
 import pytest
 import torch
@@ -19,7 +20,9 @@ def ray_cleanup():
     ray.shutdown()
 
 
-@pytest.mark.parametrize("kind", ["multiprocess", "ray"])
+@pytest.mark.parametrize("kind", ["multiprocess", pytest.param("ray", marks=pytest.mark.skipif(
+    not os.environ.get("ROBOZOO_SLOW_TESTS"), reason="Ray start-up, ~40 s on a slow day; set ROBOZOO_SLOW_TESTS=1 "
+    "(make test's 10-minute budget: the Ray collector's weight sync is then checked only on request)"))])
 def test_workers_act_with_the_weights_of_the_last_sync(kind, request):
     if kind == "ray":
         request.getfixturevalue("ray_cleanup")

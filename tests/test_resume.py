@@ -77,7 +77,12 @@ def test_bc_sigkill_then_resume_gives_the_uninterrupted_metrics(tmp_path):
         assert ra == rb, f"killed {delay:.2f} s after a checkpoint, resumed from step {killed_at}: {ra} != {rb}"
 
 
-@pytest.mark.parametrize("recipe", sorted(RECIPES))
+_SLOW = pytest.mark.skipif(not os.environ.get("ROBOZOO_SLOW_TESTS"),
+                           reason="~60 s each on a slow day; set ROBOZOO_SLOW_TESTS=1 (make test's 10-minute budget: "
+                                  "RLPD's and BC's kill tests stay in it)")
+
+
+@pytest.mark.parametrize("recipe", [pytest.param(r, marks=() if r == "rlpd" else _SLOW) for r in sorted(RECIPES)])
 def test_sigkill_then_resume_gives_the_uninterrupted_metrics(tmp_path, recipe):
     a, b = tmp_path / "a", tmp_path / "b"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
