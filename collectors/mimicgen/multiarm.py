@@ -294,12 +294,12 @@ class MultiArmPolicy(TensorDictModuleBase):
         k = lane.object_index[c.a[1]]
         if c.mode == "replay" or k is None:
             return np.eye(4)
-        start = lane.bounds[j][c.a[1]][0]
-        delta = objects[k] @ np.linalg.inv(lane.sources[j].object_poses[start, k])
+        src = lane.sources[j].object_poses[lane.bounds[j][c.a[1]][0], k]  # the object where the source's pair began
         if c.mode == "translate":  # the object's displacement alone: p_now - p_src (not R_now R_src^T's lever arm)
             delta = np.eye(4)
-            delta[:3, 3] = objects[k][:3, 3] - lane.sources[j].object_poses[start, k][:3, 3]
-        return delta
+            delta[:3, 3] = objects[k][:3, 3] - src[:3, 3]
+            return delta
+        return objects[k] @ np.linalg.inv(src)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         eefs = tensordict.get("eef_pose").double().numpy()
