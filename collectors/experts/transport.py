@@ -23,12 +23,11 @@ built in its own controller frame (:func:`~robozoo.collectors.mimicgen.poses.act
 from __future__ import annotations
 
 import numpy as np
-import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..mimicgen.poses import ControllerFrame, _rotvec_to_matrix, action_from_target
-from .two_arm import _across, _rz, _wrap, approach
+from ..mimicgen.poses import ControllerFrame, _rotvec_to_matrix
+from .two_arm import _across, _rz, _wrap, approach, arm_actions
 
 __all__ = ["TwoArmTransportExpert"]
 
@@ -172,8 +171,4 @@ class TwoArmTransportExpert(TensorDictModuleBase):
         sig = tensordict.get("subtask_signals").numpy().astype(bool)
         opening0 = float(np.abs(tensordict.get("gripper")[0].numpy()).sum())  # arm 0's finger gap (m)
         targets = [self.arm0(eef[0], obj, sig, opening0), self.arm1(eef[1], eef[0], obj, sig, opening0)]
-        action = np.zeros(self.action_dim)
-        for k, ((target, g), frame, (pose, grip)) in enumerate(zip(targets, self.frames, self.slices)):
-            action[pose[0]:pose[1]] = np.clip(action_from_target(eef[k], target, frame), -1.0, 1.0)
-            action[grip[0]:grip[1]] = g
-        return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
+        return tensordict.set("action", arm_actions(eef, targets, self.frames, self.slices, self.action_dim))

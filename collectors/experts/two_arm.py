@@ -43,6 +43,16 @@ def _funnel(xy: float, hover: float, slope: float, dead: float = 0.0) -> float:
     return min(hover, slope * max(0.0, xy - dead))
 
 
+def arm_actions(eef: np.ndarray, targets, frames: list, slices: list, action_dim: int, kp: float = 1.0) -> torch.Tensor:
+    """The env's action from each arm's ``(target pose, gripper command)``: the pose delta in that
+    arm's controller frame (:func:`action_from_target`, times ``kp``, clipped to [-1, 1]) and the command."""
+    action = np.zeros(action_dim)
+    for k, ((target, g), frame, (pose, grip)) in enumerate(zip(targets, frames, slices)):
+        action[pose[0]:pose[1]] = np.clip(kp * action_from_target(eef[k], target, frame), -1.0, 1.0)
+        action[grip[0]:grip[1]] = g
+    return torch.as_tensor(action, dtype=torch.float32)
+
+
 class TwoArmLiftExpert(TensorDictModuleBase):
     """See the module docstring. ``handles``: ``[2, 3]`` handle centres in the pot's frame;
     ``frames``: the env's ``controller_frames()``.
@@ -124,12 +134,8 @@ class TwoArmLiftExpert(TensorDictModuleBase):
         eef = tensordict.get("eef_pose").double().numpy()
         pot = tensordict.get("object_poses")[0].double().numpy()
         grasped = tensordict.get("subtask_signals").numpy().astype(bool)
-        action = np.zeros(self.action_dim)
-        for k, (frame, (pose, grip)) in enumerate(zip(self.frames, self.slices)):
-            target, g = self.arm_target(k, eef[k], pot, grasped)
-            action[pose[0]:pose[1]] = np.clip(self.kp * action_from_target(eef[k], target, frame), -1.0, 1.0)
-            action[grip[0]:grip[1]] = g
-        return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
+        targets = [self.arm_target(k, eef[k], pot, grasped) for k in range(len(self.frames))]
+        return tensordict.set("action", arm_actions(eef, targets, self.frames, self.slices, self.action_dim, self.kp))
 
 
 #: Where the bar sits in the grip-site frame for a hook grasp, per hand (found on the models: inside
@@ -246,9 +252,5 @@ class TwoArmHandoverExpert(TensorDictModuleBase):
         eef = tensordict.get("eef_pose").double().numpy()
         hammer = tensordict.get("object_poses")[0].double().numpy()
         grasp = tensordict.get("subtask_signals").numpy().astype(bool)
-        action = np.zeros(self.action_dim)
-        for k, ((target, g), frame, (pose, grip)) in enumerate(zip(self.targets(eef, hammer, grasp), self.frames,
-                                                                    self.slices)):
-            action[pose[0]:pose[1]] = np.clip(action_from_target(eef[k], target, frame), -1.0, 1.0)
-            action[grip[0]:grip[1]] = g
-        return tensordict.set("action", torch.as_tensor(action, dtype=torch.float32))
+        targets = self.targets(eef, hammer, grasp)
+        return tensordict.set("action", arm_actions(eef, targets, self.frames, self.slices, self.action_dim))
