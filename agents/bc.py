@@ -12,12 +12,15 @@
   ``L = −mean_b log π(a_b|s_b)`` (GMM), over the rows of a batch ``[B]`` or of sequences
   ``[B, L]`` (masked by ``mask`` where windows are padded). Its one part is ``"critic"``
   (the part the Updater takes its gradient steps on, as for :class:`~.dqn.DiscreteBCLoss`).
+- Both read the whole observation or, with ``obs_index``, the entries robomimic's ``obs_keys``
+  name (its low-dim policies see eef pose, gripper and object state; no joint velocities).
 - :class:`BCPolicy`: the actor as an env policy (``action`` from ``observation``), holding
   the recurrent state between steps and resetting it at ``is_init`` / every ``horizon`` steps.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import ClassVar
 
 import torch
@@ -63,6 +66,25 @@ class GMMHead(nn.Module):
         return means.gather(-2, k.unsqueeze(-1).expand(*k.shape, means.shape[-1])).squeeze(-2)
 
 
+class _ObsSelect(nn.Module):
+    """The input entries an actor reads (robomimic's ``obs_keys``). Not in the state dict (checkpoints
+    from before it load unchanged): the run's config names the keys, and the input width is checked
+    by the first layer's weights."""
+
+    def __init__(self, obs_dim: int, obs_index: Sequence[int] | None):
+        super().__init__()
+        index = torch.arange(obs_dim) if obs_index is None else torch.as_tensor(list(obs_index), dtype=torch.long)
+        if index.numel() == 0 or int(index.min()) < 0 or int(index.max()) >= obs_dim:
+            raise ValueError(f"obs_index must pick at least one of the {obs_dim} observation entries, got "
+                             f"{index.tolist()}")
+        self.register_buffer("obs_index", index, persistent=False)
+        self.all = obs_index is None
+        self.in_dim = index.numel()
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return obs if self.all else obs[..., self.obs_index]
+
+
 class BCActor(nn.Module):
     """MLP behaviour-cloning actor ``[..., D] -> [..., A]`` (or a GMM over ``A`` with ``gmm_modes``).
 
@@ -70,18 +92,21 @@ class BCActor(nn.Module):
         obs_dim, action_dim: sizes.
         hidden: MLP widths (robomimic low-dim BC: (1024, 1024)).
         gmm_modes: 0 for a deterministic ``tanh`` head, ``K`` for a ``K``-mode GMM.
+        obs_index: the observation entries it reads (default: all ``obs_dim``).
     """
 
     recurrent: ClassVar[bool] = False
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (1024, 1024), gmm_modes: int = 0):
+    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (1024, 1024), gmm_modes: int = 0,
+                 obs_index: Sequence[int] | None = None):
         super().__init__()
-        self.body = _mlp([obs_dim, *hidden])
+        self.select = _ObsSelect(obs_dim, obs_index)
+        self.body = _mlp([self.select.in_dim, *hidden])
         self.head = GMMHead(hidden[-1], action_dim, gmm_modes) if gmm_modes else nn.Linear(hidden[-1], action_dim)
 
     def forward(self, obs: Tensor, state=None):
         """The action (deterministic head) or the action distribution (GMM); ``state`` is unused."""
-        h = self.body(obs)
+        h = self.body(self.select(obs))
         return (self.head(h) if isinstance(self.head, GMMHead) else torch.tanh(self.head(h))), None
 
 
@@ -92,15 +117,16 @@ class BCRNNActor(nn.Module):
         obs_dim, action_dim: sizes.
         rnn_hidden: LSTM width (robomimic low-dim: 400), ``rnn_layers`` its depth (2).
         hidden: decoder MLP widths after the LSTM (robomimic: none).
-        gmm_modes: as :class:`BCActor`.
+        gmm_modes, obs_index: as :class:`BCActor`.
     """
 
     recurrent: ClassVar[bool] = True
 
     def __init__(self, obs_dim: int, action_dim: int, rnn_hidden: int = 400, rnn_layers: int = 2,
-                 hidden: tuple[int, ...] = (), gmm_modes: int = 0):
+                 hidden: tuple[int, ...] = (), gmm_modes: int = 0, obs_index: Sequence[int] | None = None):
         super().__init__()
-        self.lstm = nn.LSTM(obs_dim, rnn_hidden, rnn_layers, batch_first=True)
+        self.select = _ObsSelect(obs_dim, obs_index)
+        self.lstm = nn.LSTM(self.select.in_dim, rnn_hidden, rnn_layers, batch_first=True)
         self.body = _mlp([rnn_hidden, *hidden]) if hidden else nn.Identity()
         width = hidden[-1] if hidden else rnn_hidden
         self.head = GMMHead(width, action_dim, gmm_modes) if gmm_modes else nn.Linear(width, action_dim)
@@ -108,6 +134,7 @@ class BCRNNActor(nn.Module):
     def forward(self, obs: Tensor, state: tuple[Tensor, Tensor] | None = None):
         """``obs [B, L, D]`` (``[B, D]`` is one step) -> (action or distribution, new (h, c) state)."""
         step = obs.dim() == 2
+        obs = self.select(obs)
         out, state = self.lstm(obs.unsqueeze(1) if step else obs, state)
         h = self.body(out.squeeze(1) if step else out)
         return (self.head(h) if isinstance(self.head, GMMHead) else torch.tanh(self.head(h))), state

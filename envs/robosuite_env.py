@@ -14,7 +14,8 @@ Keys (those of :mod:`robozoo.envs.base`):
   ``joint_pos_cos``, ``joint_pos_sin``, ``joint_vel``, ``joint_acc``, ``eef_pos``,
   ``eef_quat``, ``eef_quat_site``, ``gripper_qpos``, ``gripper_qvel``; for Lift:
   ``cube_pos``, ``cube_quat``, ``gripper_to_cube_pos``). ``env.observation_layout`` lists
-  ``(name, slice)`` for every piece.
+  ``(name, slice)`` for every piece, ``env.observation_groups`` ``(key, slice)`` for each of
+  robosuite's concatenations (``robot0_proprio-state``, ..., ``object-state``).
 - ``eef_pose`` float32 ``[n_arms, 4, 4]``: world-frame pose of each arm's ``grip_site``
   (``sim.data.site_xpos`` / ``site_xmat``), every arm of every robot, in ``arm_names`` order
   (``robot0_right``, then ``robot0_left`` for a bimanual robot, then ``robot1_right``...).
@@ -242,7 +243,7 @@ class RobosuiteEnv(RobozooEnv):
         # (name, slice) of every observable inside `observation`, in robosuite's order.
         self.observation_layout: list[tuple[str, slice]] = []
         start = 0
-        self._obs_slices = []
+        self._obs_slices = []  # public as observation_groups
         for key in self._obs_keys:
             modality = key[: -len("-state")]
             key_start = start
@@ -259,6 +260,7 @@ class RobosuiteEnv(RobozooEnv):
                 )
             self._obs_slices.append((key, slice(key_start, start)))
         self._obs_dim = start
+        self.observation_groups: list[tuple[str, slice]] = list(self._obs_slices)
 
         n_arms = len(self.arm_names)
         self._g_dim = max((len(ix) for ix in self._gripper_qpos), default=0)

@@ -101,3 +101,36 @@ def test_bc_recipe_smoke_on_a_demo_file(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["num_demos"] == 8 and s["model"] == "bc_rnn" and len(s["eval_history"]) == 1
     assert (out / "checkpoint.pt").exists()
+
+
+def test_an_actor_reads_only_its_obs_index_entries():
+    torch.manual_seed(0)
+    for actor in (BCActor(6, 2, hidden=(8,), obs_index=[0, 2]), BCRNNActor(6, 2, rnn_hidden=8, obs_index=[0, 2])):
+        obs = torch.randn(3, 4, 6) if actor.recurrent else torch.randn(3, 6)
+        other = obs.clone()
+        other[..., [1, 3, 4, 5]] = 1e3  # the entries it does not read (e.g. joint velocities' contact spikes)
+        assert torch.equal(actor(obs)[0], actor(other)[0])
+        assert "select.obs_index" not in actor.state_dict()  # older checkpoints load unchanged
+    with pytest.raises(ValueError, match="must pick at least one of the 6"):
+        BCActor(6, 2, obs_index=[6])
+
+
+def test_robomimic_obs_keys_are_eef_pose_gripper_and_object_state():
+    from robozoo.envs import make_env
+    from robozoo.recipes.bc import observation_index
+
+    env = make_env("robosuite:NutAssemblySquare", horizon=5)
+    index = observation_index(env, "robomimic")
+    layout = dict(env.observation_layout)
+    picked = [n for n, sl in env.observation_layout if sl.start in index]
+    assert picked == ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "SquareNut_to_robot0_eef_pos",
+                      "SquareNut_to_robot0_eef_quat", "SquareNut_pos", "SquareNut_quat"]
+    assert len(index) == 23 and not set(index) & set(range(layout["robot0_joint_vel"].start, layout["robot0_joint_vel"].stop))
+    assert observation_index(env, "robot0_eef_pos") == [layout["robot0_eef_pos"].start + i for i in range(3)]
+    assert observation_index(env, "all") is None
+    with pytest.raises(SystemExit, match="'cube_pos'.*not in the env's observation"):
+        observation_index(env, "robot0_eef_pos,cube_pos")
+    zoo = make_env("zoo:reach-2dof")  # no named layout: robomimic's default reads everything, a name is refused
+    assert observation_index(zoo, "robomimic") is None
+    with pytest.raises(SystemExit, match="--obs-keys all"):
+        observation_index(zoo, "robot0_eef_pos")
