@@ -25,7 +25,8 @@ def test_adqn_smoke_pretrains_beats_random_and_checkpoints_its_epsilon_writer_an
     """The pre-trained policy beats random; the checkpoint holds ε, the n-step writer and the priorities
     (that a resume continues them exactly is tests/test_resume.py's kill test)."""
     out = tmp_path / "adqn"
-    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "600")
+    # half the smoke's pre-training (its greedy policy already reaches the target; make test's time)
+    proc = _run("adqn.py", "--smoke", "--out", str(out), "--total-env-steps", "600", "--pretrain-steps", "1500")
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = _summary(out)
     assert s["env_steps"] == 600 and s["demo_transitions"] > 0
@@ -85,5 +86,10 @@ def test_ddpg_plain_with_ou_noise_and_env_options(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "is_init" not in proc.stderr  # InitTracker is in place: torchrl's OU warning does not fire
     assert _summary(out)["config"]["env_options"] == "actions=continuous,max_steps=50"
-    bad = _run("ddpg.py", "--smoke", "--out", str(tmp_path / "bad"), "--env-options", "actions=continuous,bogus=1")
-    assert bad.returncode != 0 and "bogus" in bad.stderr
+    from robozoo.common import parse_config
+    from robozoo.recipes import ddpg
+
+    with pytest.raises(Exception, match="bogus"):  # in this process: no second interpreter start-up
+        ddpg.main(parse_config(ddpg.Config, ["--smoke", "--out", str(tmp_path / "bad"), "--env-options",
+                                             "actions=continuous,bogus=1"]))
+    assert not (tmp_path / "bad" / "metrics.csv").exists()

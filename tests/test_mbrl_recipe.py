@@ -28,20 +28,20 @@ def test_smoke_gp_mbrl_reaches_targets_on_the_2dof_arm(tmp_path):
 def test_study_writes_the_table_and_reuses_finished_cells(tmp_path):
     import mbrl_study
 
-    tasks = {"zoo:reach-2dof": (0.0, 0.2)}
+    tasks = {"zoo:reach-2dof": (0.0,)}  # one noise level: the cells are what is tested (make test's time)
     # a distilling run gives two rows: its planner's and its actor's (+AN)
     methods = {"IK": ["--model", "ik"], "MBRL(kin)": ["--model", "kinematics", "--distill"]}
     extra = ["--eval-episodes", "10", "--distill-episodes", "2", "--distill-resets", "4", "--distill-steps", "50"]
     mbrl_study.run_cells(tasks, methods, [0], tmp_path, jobs=2, extra=extra)
     result = mbrl_study.tabulate(tasks, methods, [0], tmp_path)
     rows = {(r["noise"], r["method"]): r for r in result["rows"]}
-    assert set(rows) == {(n, m) for n in (0.0, 0.2) for m in ("IK", "MBRL(kin)", "MBRL(kin)+AN")}
+    assert set(rows) == {(0.0, m) for m in ("IK", "MBRL(kin)", "MBRL(kin)+AN")}
     assert rows[(0.0, "IK")]["success_mean"] == 1.0 and rows[(0.0, "MBRL(kin)")]["success_mean"] >= 0.9
     planner_cell = json.loads((tmp_path / "reach-2dof_noise0" / "MBRL(kin)" / "seed0" / "summary.json").read_text())
     assert rows[(0.0, "MBRL(kin)")]["success_per_seed"] == [planner_cell["planner_success_rate"]]
     assert rows[(0.0, "MBRL(kin)+AN")]["success_per_seed"] == [planner_cell["success_rate"]]
     table = (tmp_path / "study.md").read_text()
-    assert "| zoo:reach-2dof | 20.0% | IK |" in table
+    assert "| zoo:reach-2dof | 0.0% | IK |" in table
     cell = tmp_path / "reach-2dof_noise0" / "IK" / "seed0" / "summary.json"
     before = cell.stat().st_mtime_ns
     mbrl_study.run_cells(tasks, methods, [0], tmp_path, extra=extra)  # resumes: finished cells are not rerun
