@@ -418,6 +418,16 @@ class CMAESPlanner(MPCPlannerBase):
         self.register_buffer("_low", low.float().repeat(H))
         self.register_buffer("_high", high.float().repeat(H))
 
+    def loop_state(self) -> dict:
+        """What a resumed run needs to plan as the uninterrupted one would: the search's RNG and call count."""
+        return {"generator": None if self.generator is None else self.generator.get_state(), "calls": self._calls,
+                "restarted": self.restarted, "escapes": self.escapes}
+
+    def load_loop_state(self, state: dict) -> None:
+        if state["generator"] is not None:
+            self.generator.set_state(state["generator"])
+        self._calls, self.restarted, self.escapes = state["calls"], state["restarted"], state["escapes"]
+
     def _returns(self, obs: Tensor, x: Tensor) -> Tensor:
         """Predicted return ``[B, λ]`` of the flat candidates ``x [B, λ, H·A]`` from ``obs [B, D]``."""
         B, lam, _ = x.shape
@@ -532,6 +542,14 @@ class HeldActionPolicy(nn.Module):
         self._action: Tensor | None = None
         self._left: Tensor | None = None
         self.plans = 0  # rows planned (a diagnostic: plans / actions is the re-planning rate)
+
+    def loop_state(self) -> dict:
+        """The plans being acted on (a resumed run continues them) and the planner's :meth:`CMAESPlanner.loop_state`."""
+        return {"action": self._action, "left": self._left, "plans": self.plans, "planner": self.planner.loop_state()}
+
+    def load_loop_state(self, state: dict) -> None:
+        self._action, self._left, self.plans = state["action"], state["left"], state["plans"]
+        self.planner.load_loop_state(state["planner"])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get("observation")

@@ -16,7 +16,6 @@ import dataclasses
 import json
 import sys
 import time
-from pathlib import Path
 from typing import Annotated, Literal
 
 import torch
@@ -26,7 +25,7 @@ from torchrl.envs import InitTracker, TransformedEnv
 from robozoo.agents import ArmSearch, DynamicsModelEnv, make_arm_planner
 from robozoo.agents.dynamics import JointLimitedDynamics, make_dynamics, random_transitions
 from robozoo.collectors import evaluate, make_ik_baseline
-from robozoo.common import RunConfig, apply_smoke, atomic_write, config_to_dict, parse_config, seed_everything
+from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
 from robozoo.trainers import TimedPolicy, collect_planner_dataset, distill_actor, model_based_online, model_rows
 
@@ -97,8 +96,13 @@ def make_model(cfg: Config, env):
 
 
 def run(cfg: Config) -> dict:
-    """One run: returns (and writes to ``DIR/summary.json``) success rate, fit and planning times."""
-    t_start = time.perf_counter()
+    """One run: returns (and writes to ``DIR/summary.json``) success rate, fit and planning times.
+
+    Checkpointed after every refit of the online phase; ``--resume`` replays the env through the
+    logged actions and continues as the uninterrupted run (tests/test_resume.py kills one)."""
+    out = RunOutputs(cfg.out, cfg, total_env_steps=cfg.warmup + cfg.train_episodes * 50, logger=cfg.logger,
+                     resume=cfg.resume)
+    resume = out.load_checkpoint()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
     # InitTracker: a held-action policy plans afresh at every episode start
@@ -115,9 +119,17 @@ def run(cfg: Config) -> dict:
         result["fit_s"] = time.perf_counter() - t0
         acting, planner = make_arm_planner(env, DynamicsModelEnv.from_env(env, model), cfg.search, seed=cfg.seed)
         if cfg.model != "kinematics":
+            def on_refit(state: dict) -> None:  # the online phase's metrics and its checkpoint
+                step = cfg.warmup + state["counts"]["steps"]
+                out.advance(step - out.env_steps)
+                n = state["counts"]["episodes"]
+                out.log({"train/online_episodes": n, "train/model_transitions": len(state["data"]["action"]),
+                         "train/online_success_rate": state["counts"]["successes"] / max(n, 1)}, step)
+                out.save_checkpoint(state, step)
+
             data, online = model_based_online(env, model, acting, data, episodes=cfg.train_episodes,
                                               refit_every=cfg.refit_every, max_transitions=cfg.max_transitions,
-                                              final_refit=cfg.final_refit)
+                                              final_refit=cfg.final_refit, on_refit=on_refit, resume=resume)
             result.update(online, fit_s=result["fit_s"] + online["refit_s"], transitions=len(data))
         policy = TimedPolicy(acting)
     res = evaluate(eval_env, policy, cfg.eval_episodes)
@@ -133,10 +145,8 @@ def run(cfg: Config) -> dict:
         result.update(planner_success_rate=result["success_rate"], success_rate=res["success_rate"],
                       length_mean=res["length_mean"], distill_s=time.perf_counter() - t0, distill_pairs=len(dataset),
                       actor_ms_per_action=actor.ms_per_action, distill_val_mse=fitted.val_mse)
-    result.update(wall_s=time.perf_counter() - t_start, config=config_to_dict(cfg))
-    Path(cfg.out).mkdir(parents=True, exist_ok=True)
-    atomic_write(Path(cfg.out) / "summary.json", lambda f: f.write(json.dumps(result, indent=2).encode()))
-    return result
+    paths = out.finish(result)  # + wall_s (summed over resumed sessions), env_steps, config
+    return json.loads(paths["summary"].read_text())
 
 
 def main(cfg: Config) -> dict:

@@ -50,6 +50,36 @@ def test_study_writes_the_table_and_reuses_finished_cells(tmp_path):
         mbrl_study.main(["--tasks", "zoo:reach-9dof", "--out", str(tmp_path)])
 
 
+def test_a_run_interrupted_after_a_refit_resumes_to_the_uninterrupted_one(tmp_path, monkeypatch):
+    """In this process (the SIGKILL version is tests/test_resume.py's, slow-gated): the run dies right after
+    its third checkpoint, mid-episode with plans being held; ``--resume`` gives the uninterrupted run."""
+    from robozoo.common import RunOutputs
+
+    flags = ["--refit-every", "20", "--gp-iterations", "10", "--num-envs", "4", "--train-episodes", "6",
+             "--eval-episodes", "4", "--warmup", "100"]
+    cfg = lambda out, *extra: mbrl_arm.parse_config(mbrl_arm.Config, ["--smoke", *flags, "--out", str(out), *extra])  # noqa: E731
+    a = mbrl_arm.run(cfg(tmp_path / "a"))
+    save, saved = RunOutputs.save_checkpoint, []
+
+    def dies_after_the_third(self, state, step):
+        save(self, state, step)
+        saved.append(step)
+        if len(saved) == 3:
+            raise KeyboardInterrupt  # as a kill: nothing after the checkpoint is written
+
+    monkeypatch.setattr(RunOutputs, "save_checkpoint", dies_after_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        mbrl_arm.run(cfg(tmp_path / "b"))
+    monkeypatch.setattr(RunOutputs, "save_checkpoint", save)
+    assert not (tmp_path / "b" / "summary.json").exists()
+    b = mbrl_arm.run(cfg(tmp_path / "b", "--resume"))
+    same = ("success_rate", "return_mean", "length_mean", "transitions", "refits", "online_episodes",
+            "online_env_steps", "online_success_rate", "env_steps")
+    assert {k: a[k] for k in same} == {k: b[k] for k in same}
+    assert (tmp_path / "a" / "metrics.csv").read_text() == (tmp_path / "b" / "metrics.csv").read_text()
+    assert a["refits"] > 3 and a["online_episodes"] >= 6
+
+
 @pytest.mark.parametrize("planner", ["cem", "mppi"])
 def test_torchrl_planners_run_in_the_loop(tmp_path, planner):
     search = ArmSearch(planner=planner, horizon=3, optim_steps=4, population=32)

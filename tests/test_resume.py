@@ -77,6 +77,30 @@ def test_bc_sigkill_then_resume_gives_the_uninterrupted_metrics(tmp_path):
         assert ra == rb, f"killed {delay:.2f} s after a checkpoint, resumed from step {killed_at}: {ra} != {rb}"
 
 
+@pytest.mark.skipif(not os.environ.get("ROBOZOO_SLOW_TESTS"), reason="~40-80 s; set ROBOZOO_SLOW_TESTS=1 (the "
+                    "in-process interrupted-run test in tests/test_mbrl_recipe.py stays in make test)")
+def test_mbrl_sigkill_then_resume_gives_the_uninterrupted_run(tmp_path):
+    """recipes/mbrl_arm.py: checkpointed at every refit (data, the plans being held, the search's RNG, the
+    action log); the resumed env is replayed and the model refit on the data it had been fit on."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    cmd = lambda out, *extra: [sys.executable, str(ROOT / "recipes" / "mbrl_arm.py"), "--smoke", "--refit-every", "40",  # noqa: E731
+                               "--gp-iterations", "10", "--out", str(out), *extra]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(cmd(a), capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    delay = _kill_after_first_checkpoint(cmd(b), b, env, 1.0)  # mid-episode: the arms are mid-plan
+    killed_at = torch.load(b / "checkpoint.pt", weights_only=True)["step"]
+    resumed = subprocess.run(cmd(b, "--resume"), capture_output=True, text=True, timeout=600, env=env)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "not deterministic" not in resumed.stderr
+    rows_a, rows_b = _metrics(a), _metrics(b)
+    assert len(rows_a) == len(rows_b) >= 3 and rows_a == rows_b, f"killed {delay:.2f} s after step {killed_at}"
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    same = ("success_rate", "return_mean", "length_mean", "transitions", "refits", "online_episodes",
+            "online_env_steps", "online_success_rate", "env_steps")
+    assert {k: sa[k] for k in same} == {k: sb[k] for k in same}, f"killed {delay:.2f} s after step {killed_at}"
+
+
 _SLOW = pytest.mark.skipif(not os.environ.get("ROBOZOO_SLOW_TESTS"),
                            reason="~60 s each on a slow day; set ROBOZOO_SLOW_TESTS=1 (make test's 10-minute budget: "
                                   "RLPD's and BC's kill tests stay in it)")

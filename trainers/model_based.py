@@ -8,13 +8,16 @@ time per action beside success).
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Callable
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from ..agents.dynamics import DynamicsModel
+from ..common.config import global_rng_state, set_global_rng_state
+from .action_log import ActionLog, replay_actions
 
 __all__ = ["TimedPolicy", "model_based_online", "model_rows", "MODEL_KEYS"]
 
@@ -60,37 +63,67 @@ def _timed_fit(model: DynamicsModel, data: TensorDictBase) -> float:
 
 def model_based_online(env: EnvBase, model: DynamicsModel, policy: Callable[[TensorDictBase], TensorDictBase],
                        data: TensorDictBase, *, episodes: int, refit_every: int, max_transitions: int,
-                       final_refit: bool = True) -> tuple[TensorDictBase, dict]:
+                       final_refit: bool = True, on_refit: Callable[[dict], None] | None = None,
+                       resume: dict | None = None) -> tuple[TensorDictBase, dict]:
     """Act with ``policy`` (planning on ``model``) for ``episodes`` episodes, refitting every ``refit_every`` transitions.
 
     Args:
         env: the real env, one batch dim ``[K]``; ``K`` transitions per step.
         model: the dynamics model the policy plans on; refitted in place.
-        policy: the planner (or a policy acting on its plans).
-        data: the transitions so far (:data:`MODEL_KEYS`, batch ``[N]``); the model fits on
-            the latest ``max_transitions`` of them.
+        policy: the planner (or a policy acting on its plans); one with ``loop_state()`` /
+            ``load_loop_state()`` (:class:`~robozoo.agents.HeldActionPolicy`) has its plans checkpointed.
+        data: the transitions so far (:data:`MODEL_KEYS`, batch ``[N]``), which ``model`` was fit
+            on; the model fits on the latest ``max_transitions`` of them.
         final_refit: fit once more on everything when the loop ends, so the returned model
             has seen the transitions since the last refit.
+        on_refit: called after every refit, and once when the loop ends, with the loop's state
+            (tensors, numbers: ``torch.save`` and ``weights_only`` loading take it) — a checkpoint.
+        resume: such a state: the identically seeded ``env`` is replayed through its action log,
+            the model refit on the data it had been fit on, the policy's plans and the RNGs restored,
+            and the loop goes on as the uninterrupted one would.
 
     Returns:
         ``(data, stats)``: the transitions, and ``refits``, ``refit_s``, ``online_episodes``,
         ``online_env_steps``, ``online_success_rate``.
     """
-    fit_s, fits, done_episodes, successes, since_fit, steps = 0.0, 0, 0, 0, 0, 0
-    K = env.batch_size.numel()
-    td = env.reset()
-    while done_episodes < episodes:
+    c = dict(fit_s=0.0, fits=0, episodes=0, successes=0, since_fit=0, steps=0)
+    K, log, fitted = env.batch_size.numel(), ActionLog(), data
+    if resume is None:
+        td = env.reset()
+    else:
+        if getattr(env, "replayable", True):
+            td = replay_actions(env, resume["env_actions"], log, resume["observation"])
+        else:
+            warnings.warn(f"resume: {type(env).__name__} cannot be replayed (a real robot); the resumed run starts "
+                          "new episodes, so it is not the uninterrupted run", stacklevel=2)
+            td = env.reset()
+        data, fitted = (TensorDict(resume[k], [len(resume[k]["action"])]) for k in ("data", "fitted"))
+        c = dict(resume["counts"])
+        model.fit(fitted)
+        if hasattr(policy, "load_loop_state"):
+            policy.load_loop_state(resume["policy"])
+        set_global_rng_state(resume["rng"])
+
+    def checkpoint() -> None:
+        if on_refit is not None:
+            on_refit({"env_actions": log.tensor(), "observation": td.get("observation").clone(), "data": data.to_dict(),
+                      "fitted": fitted.to_dict(), "counts": dict(c), "rng": global_rng_state(),
+                      "policy": policy.loop_state() if hasattr(policy, "loop_state") else None})
+
+    while c["episodes"] < episodes:
         td = policy(td)
+        log.append(td.get("action"))
         td, td_next = env.step_and_maybe_reset(td)
         data = torch.cat([data, model_rows(td)])[-max_transitions:]
-        since_fit, steps = since_fit + K, steps + K
+        c["since_fit"], c["steps"] = c["since_fit"] + K, c["steps"] + K
         done = td.get(("next", "done")).reshape(-1)
-        done_episodes += int(done.sum())
-        successes += int((done & td.get(("next", "success")).reshape(-1)).sum())
-        if since_fit >= refit_every:
-            fit_s, fits, since_fit = fit_s + _timed_fit(model, data), fits + 1, 0
+        c["episodes"] += int(done.sum())
+        c["successes"] += int((done & td.get(("next", "success")).reshape(-1)).sum())
         td = td_next
-    if final_refit and since_fit > 0:
-        fit_s, fits = fit_s + _timed_fit(model, data), fits + 1
-    return data, {"refits": fits, "refit_s": fit_s, "online_episodes": done_episodes, "online_env_steps": steps,
-                  "online_success_rate": successes / max(done_episodes, 1)}
+        if c["since_fit"] >= refit_every or (final_refit and c["episodes"] >= episodes and c["since_fit"] > 0):
+            c["fit_s"], c["fits"], c["since_fit"], fitted = c["fit_s"] + _timed_fit(model, data), c["fits"] + 1, 0, data
+            checkpoint()
+        elif c["episodes"] >= episodes:
+            checkpoint()
+    return data, {"refits": c["fits"], "refit_s": c["fit_s"], "online_episodes": c["episodes"],
+                  "online_env_steps": c["steps"], "online_success_rate": c["successes"] / max(c["episodes"], 1)}

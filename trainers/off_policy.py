@@ -41,6 +41,7 @@ from ..common.config import global_rng_state, set_global_rng_state
 from ..common.run import RunOutputs
 from ..replay.mixing import grow_loaded_buffer
 from ..replay.offline import TRANSITION_KEYS
+from .action_log import ActionLog, replay_actions
 from .update import Updater
 
 __all__ = ["Trainer"]
@@ -123,7 +124,7 @@ class Trainer:
         self._td: TensorDictBase | None = None
         self._ep_ret: torch.Tensor | None = None
         self._metrics: dict = {}
-        self._actions = _ActionLog()
+        self._actions = ActionLog()
         self._replay: dict | None = None  # a resumed run's action log, replayed when train() starts
         self.summary: dict = {}  # a recipe's extra summary.json entries (e.g. ADQN's pre-training losses)
 
@@ -182,18 +183,7 @@ class Trainer:
 
     def _replay_env(self, state: dict) -> TensorDictBase:
         """Reset the (identically seeded) training env and step it through the checkpoint's action log."""
-        env, actions = self.env, state["env_actions"]
-        td = env.reset()
-        for a in ([] if actions is None else actions):
-            td.set("action", a)
-            _, td = env.step_and_maybe_reset(td)
-            self._actions.append(a)
-        expected, got = state["observation"], td.get("observation")
-        if expected is not None and not torch.equal(expected, got):
-            diff = float((expected.double() - got.double()).abs().max())
-            warnings.warn(f"resume: replaying the env's {len(self._actions)} logged actions ended {diff:.3g} away "
-                          f"from the checkpoint's observation, so {type(env).__name__} is not deterministic; the run "
-                          "continues from the replayed state and will differ from an uninterrupted one", stacklevel=3)
+        td = replay_actions(self.env, state["env_actions"], self._actions, state["observation"])
         self._ep_ret = None if state["episode_return"] is None else state["episode_return"].clone()
         return td
 
@@ -310,24 +300,3 @@ class Trainer:
             self.collector.sync()
 
 
-class _ActionLog:
-    """The training env's actions in order, ``[T, *action_shape]``, in a tensor that doubles as it fills
-    (one copy per action; ``tensor()`` is a view, not a stack of ``T`` tensors)."""
-
-    def __init__(self) -> None:
-        self._buf: torch.Tensor | None = None
-        self._n = 0
-
-    def __len__(self) -> int:
-        return self._n
-
-    def append(self, action: torch.Tensor) -> None:
-        if self._buf is None:
-            self._buf = torch.empty((1024, *action.shape), dtype=action.dtype)
-        elif self._n == self._buf.shape[0]:
-            self._buf = torch.cat([self._buf, torch.empty_like(self._buf)])
-        self._buf[self._n] = action
-        self._n += 1
-
-    def tensor(self) -> torch.Tensor | None:
-        return None if self._buf is None else self._buf[: self._n].clone()
