@@ -43,6 +43,9 @@ class Config(RunConfig):
     comma-separated names of the env's observation_layout"""
     seq_len: int = 10
     """BC-RNN window length, and the rollout steps between hidden-state resets (robomimic: 10)"""
+    pad_windows: bool = True
+    """BC-RNN windows start at every step and are padded past an episode's end (robomimic's pad_seq_length);
+    off: only windows that fit inside an episode, so its last steps are ~seq_len times rarer in the loss"""
     hidden: int = 400
     """LSTM width (BC-RNN, 2 layers) or MLP width (BC, 2 layers; robomimic: 1024)"""
     batch_size: int = 100
@@ -107,7 +110,7 @@ def main(cfg: Config) -> dict:
     index = observation_index(env.base_env, cfg.obs_keys)
     if cfg.model == "bc_rnn":
         actor = BCRNNActor(obs_dim, act_dim, rnn_hidden=cfg.hidden, gmm_modes=cfg.gmm_modes, obs_index=index)
-        sample = make_sequence_buffer(episodes, cfg.seq_len, batch_size=cfg.batch_size)
+        sample = make_sequence_buffer(episodes, cfg.seq_len, batch_size=cfg.batch_size, pad=cfg.pad_windows)
     else:
         actor = BCActor(obs_dim, act_dim, hidden=(cfg.hidden, cfg.hidden), gmm_modes=cfg.gmm_modes, obs_index=index)
         sample = make_offline_buffer(episodes, batch_size=cfg.batch_size, keys=["observation", "action"]).sample

@@ -163,32 +163,50 @@ def load_demo_buffer(path: str | os.PathLike, *, demos: Sequence[str] | None = N
 
 
 def make_sequence_buffer(source: str | os.PathLike | Sequence[TensorDictBase], seq_len: int, *, batch_size: int = 100,
-                         keys: Sequence[str | tuple[str, ...]] = ("observation", "action")) -> Any:
+                         keys: Sequence[str | tuple[str, ...]] = ("observation", "action"), pad: bool = True) -> Any:
     """Windows of ``seq_len`` consecutive steps of the demos, for recurrent policies (BC-RNN).
 
-    A fixed buffer of the demo transitions sampled by torchrl's ``SliceSampler`` (windows
-    never cross an episode boundary; episodes shorter than ``seq_len`` are too short to
-    sample from).
+    With ``pad`` (robomimic's ``pad_seq_length``, its default), a window starts at any step of
+    any episode, uniformly over all steps, and runs past the episode's end on copies of its last
+    step, flagged ``mask = False`` (the loss skips them): every step is in up to ``seq_len``
+    windows, the last ones too. Without it, torchrl's ``SliceSampler`` draws windows that fit
+    inside an episode, so its last step is in one window where a middle step is in ``seq_len``:
+    an episode's final steps (Square's 6-9 steps from the nut's release to success) are
+    ~``seq_len`` times rarer in the loss than the rest. Windows never cross an episode boundary.
 
     Args:
         source: an HDF5 demo file or a list of episodes.
         seq_len: ``L``, steps per window (robomimic's BC-RNN: 10).
         batch_size: ``B``, windows per sample.
         keys: transition keys to keep.
+        pad: start windows at every step and pad them at the episode's end (see above).
 
     Returns:
-        ``sample()`` -> TensorDict ``[B, L]``.
+        ``sample()`` -> TensorDict ``[B, L]`` (with a bool ``mask [B, L]`` when ``pad``), drawn
+        with torch's global RNG.
     """
     from torchrl.data.replay_buffers.samplers import SliceSampler
 
     if isinstance(source, (str, os.PathLike)):
         source, _ = read_demos(Path(source))
     lengths = [ep.batch_size[0] for ep in source]
-    if max(lengths, default=0) < seq_len:
+    if max(lengths, default=0) < (1 if pad else seq_len):
         raise ValueError(f"make_sequence_buffer: every episode is shorter than seq_len={seq_len} (longest "
-                         f"{max(lengths, default=0)}); lower seq_len")
+                         f"{max(lengths, default=0)}); lower seq_len, or pad windows (pad=True)")
     data = episodes_to_transitions(source, keys=[_key(k) for k in keys])
     n = data.batch_size[0]
+    if pad:
+        ends = torch.cat([torch.full((T,), int(o) + T - 1) for o, T in
+                          zip(torch.tensor([0, *lengths]).cumsum(0)[:-1], lengths)])  # each step's episode end
+        offsets = torch.arange(seq_len)
+
+        def sample() -> TensorDictBase:
+            start = torch.randint(n, (batch_size,))
+            idx = start[:, None] + offsets  # [B, L]
+            window = data[torch.minimum(idx, ends[start][:, None]).reshape(-1)].reshape(batch_size, seq_len)
+            return window.set("mask", idx <= ends[start][:, None])
+
+        return sample
     storage = LazyTensorStorage(n)
     storage.set(torch.arange(n), data)
     sampler = SliceSampler(slice_len=seq_len, traj_key="episode", strict_length=True)

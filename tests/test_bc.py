@@ -134,3 +134,32 @@ def test_robomimic_obs_keys_are_eef_pose_gripper_and_object_state():
     assert observation_index(zoo, "robomimic") is None
     with pytest.raises(SystemExit, match="--obs-keys all"):
         observation_index(zoo, "robot0_eef_pos")
+
+
+def test_padded_windows_cover_an_episodes_last_steps_as_often_as_its_middle():
+    """robomimic's pad_seq_length: a window starts at every step; the steps past an episode's end repeat
+    its last step and are masked. Unpadded (SliceSampler) windows put the last step in 1 window of 8 here."""
+    from robozoo.replay import make_sequence_buffer
+
+    def episode(T, k):
+        return TensorDict({"observation": torch.arange(T).float()[:, None] + 100 * k, "action": torch.zeros(T, 1),
+                           ("next", "observation"): torch.zeros(T, 1), ("next", "reward"): torch.zeros(T, 1),
+                           ("next", "done"): torch.zeros(T, 1, dtype=torch.bool)}, [T])
+
+    torch.manual_seed(0)
+    counts = {}
+    for padded in (True, False):
+        td = make_sequence_buffer([episode(12, 0), episode(3, 1)], 5, batch_size=4000, pad=padded)()
+        obs, mask = td["observation"][..., 0], td.get("mask", torch.ones(4000, 5, dtype=torch.bool))
+        assert ((obs >= 100).all(-1) | (obs < 100).all(-1)).all()  # no window crosses an episode boundary
+        if padded:  # the real steps are consecutive, then the last one repeats under mask = False
+            real = mask.sum(-1)
+            assert torch.equal(mask, torch.arange(5) < real[:, None])
+            last = obs.gather(1, (real - 1)[:, None])
+            assert torch.equal(obs[~mask], last.expand(-1, 5)[~mask])
+            assert (obs.diff(dim=-1)[mask[:, 1:]] == 1).all()
+        counts[padded] = torch.bincount(obs[mask].long() % 100 + 12 * (obs[mask] >= 100).long(), minlength=15)
+    padded, unpadded = counts[True].float(), counts[False].float()
+    # padded: the first episode's last step (11) is in as many windows as a middle one (6); unpadded, ~5x fewer
+    assert padded[11] > 0.8 * padded[6] and unpadded[11] < 0.3 * unpadded[6]
+    assert unpadded[12:].sum() == 0 and padded[12:].sum() > 0  # the 3-step episode is only usable padded
