@@ -132,3 +132,6 @@ def test_mt3_recipe_smoke(library, tmp_path):
     assert seen["success"] >= 0.6 and seen["seconds"]["max"] < 5
     saved = json.loads((tmp_path / "run" / "results.json").read_text())
     assert saved["seen"]["success"] == seen["success"]
+    again = main(Config(smoke=True, tasks=5, splits="seen", encoder="d2", library=str(library), out=str(tmp_path / "again")))
+    untimed = lambda r: {k: v for k, v in r.items() if k != "seconds"}  # noqa: E731  (determinism: all but wall time)
+    assert untimed(again["seen"]) == untimed(seen)
