@@ -6,7 +6,10 @@ for two policies (``random``: uniform actions; ``actor``: an RLPD actor network,
 as in training, whose cost is a trained one's), the rate of collected transitions with the
 policy weights synced after every batch, as the Trainer does. ``raw_steps_per_s`` is
 ``robosuite.make(task).step`` in this process, measured first; the issue's target is
-``>= 80 %`` of ``raw x workers`` at 2 workers (``_targets``). Prints one JSON object.
+``>= 80 %`` of ``raw x workers`` at 2 workers (``_targets``). ``raw_parallel_steps_per_s[N]`` is
+the raw simulator in ``N`` processes at once, no collector: what the machine's cores give, the
+ceiling any collector's ``N`` workers share (``of_raw_parallel``); on a machine whose cores are
+independent it is ``N x raw``. Prints one JSON object.
 
     python benchmarks/collection_throughput.py [--task robosuite:Lift] [--seconds 20] [--workers 1 2]
 """
@@ -73,6 +76,26 @@ def collected_rate(kind: str, task: str, policy_kind: str, workers: int, seconds
             ray.shutdown()
 
 
+def _raw_worker(task: str, seconds: float, queue) -> None:
+    torch.set_num_threads(1)
+    queue.put(_rate(raw_robosuite_stepper(task), 1, seconds))
+
+
+def raw_parallel_rate(task: str, processes: int, seconds: float) -> float:
+    """Summed steps/s of the raw simulator stepping in ``processes`` processes at the same time."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_raw_worker, args=(task, seconds, queue)) for _ in range(processes)]
+    for proc in procs:
+        proc.start()
+    rates = [queue.get(timeout=seconds + 300) for _ in procs]
+    for proc in procs:
+        proc.join()
+    return sum(rates)
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="robosuite:Lift")
@@ -82,14 +105,17 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     raw = _rate(raw_robosuite_stepper(args.task.split(":", 1)[1]), 1, args.seconds)
-    out: dict = {"task": args.task, "raw_steps_per_s": round(raw, 1), "cpus": os.cpu_count(), "rates": {}}
+    parallel = {w: raw_parallel_rate(args.task.split(":", 1)[1], w, args.seconds) for w in args.workers}
+    out: dict = {"task": args.task, "raw_steps_per_s": round(raw, 1), "cpus": os.cpu_count(),
+                 "raw_parallel_steps_per_s": {w: round(r, 1) for w, r in parallel.items()}, "rates": {}}
     for policy in ("random", "actor"):
         for kind in args.backends:
             for w in ([1] if kind == "local" else args.workers):
                 rate = (local_rate(args.task, policy, args.seconds) if kind == "local"
                         else collected_rate(kind, args.task, policy, w, args.seconds))
                 out["rates"][f"{kind}@{w}/{policy}"] = {"steps_per_s": round(rate, 1),
-                                                         "of_raw_x_workers": round(rate / (raw * w), 3)}
+                                                         "of_raw_x_workers": round(rate / (raw * w), 3),
+                                                         "of_raw_parallel": round(rate / parallel.get(w, raw * w), 3)}
                 print(json.dumps({f"{kind}@{w}/{policy}": out["rates"][f"{kind}@{w}/{policy}"]}), file=sys.stderr)
     out["_targets"] = {k: {"target": ">= 0.8 of raw x 2", "met": v["of_raw_x_workers"] >= 0.8}
                        for k, v in out["rates"].items() if k.split("@")[1].startswith("2/")}
