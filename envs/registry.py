@@ -33,7 +33,8 @@ FAMILIES: dict[str, str | dict[str, str]] = {
     "dmc": "robozoo.envs.dmc:DMCEnv",
     "robosuite": "robozoo.envs.robosuite_env:make_robosuite_env",
     "twin": "robozoo.hardware.env:make_twin_env",  # the Braccio's MuJoCo twin behind the real driver
-    "real": "robozoo.hardware.env:make_real_env",  # the Braccio on a serial port
+    "real": {"braccio": "robozoo.hardware.env:make_real_env",  # the Braccio on a serial port
+             "kinova": "robozoo.hardware.kinova_env:make_kinova_env"},  # the Gen3 on its network
 }
 
 _EXAMPLES = "'zoo:reach-2dof', 'dmc:reacher-easy', 'robosuite:Lift'"

@@ -349,3 +349,74 @@ def test_a_missing_kortex_api_names_the_manual_install(monkeypatch):
 
         SafeRobot(KortexArm(), SafetyLimits(dict(LIMITS), workspace=([0, 0, 0], [1, 1, 1])))
     assert np.isfinite(list(LIMITS["joint_4.pos"])).all()
+
+
+def _real_kinova(port, **task):
+    from robozoo.envs import make_env
+
+    safety = gen3_limits(workspace=None, min_period=0.0, watchdog_s=None)  # the fake's FK is a toy; no waiting
+    return make_env("real:kinova", ip="127.0.0.1", port=port, password="secret", safety=safety, **task)
+
+
+def test_real_kinova_runs_the_sim_expert_on_the_arm_as_the_sim_does(arm, port):
+    """The sim's task and expert, unchanged, on the (fake) arm: each command within the safety layer's 0.1 rad,
+    the twin mirroring the reported joints, and the same episodes as zoo:kinova-reach from the same seed."""
+    import torch
+
+    from robozoo.collectors import make_expert
+    from robozoo.envs import make_env
+
+    real, sim = _real_kinova(port, max_steps=60), make_env("zoo:kinova-reach", max_steps=60)
+    assert real.spec == "real:kinova" and real.replayable is False
+    expert = make_expert(real)
+    outcomes = {}
+    for name, env in (("real", real), ("sim", sim)):
+        env.set_seed(3)
+        outcomes[name] = []
+        for _ in range(3):
+            td = env.reset()
+            for _ in range(60):
+                td = env.step(expert(td))["next"]
+                if td["done"].item():
+                    break
+            outcomes[name].append((bool(td["success"].item()), td["observation"][:3].clone()))
+    assert [s for s, _ in outcomes["real"]] == [s for s, _ in outcomes["sim"]] and sum(s for s, _ in outcomes["sim"]) >= 2
+    for (_, eef_real), (_, eef_sim) in zip(outcomes["real"], outcomes["sim"]):
+        assert torch.allclose(eef_real, eef_sim, atol=5e-3)  # the start is reached to 1e-3 rad, not exactly
+    moves = np.radians(np.array(arm.moves))
+    steps = np.abs((np.diff(moves, axis=0) + np.pi) % (2 * np.pi) - np.pi)  # joint steps between commands
+    assert len(moves) > 20 and steps.max() <= 0.1 + 1e-9
+    assert np.allclose(real.qpos, np.array([from_arm_degrees(d) for d in arm.deg]))  # the twin is the arm
+    real.close()
+    assert not real.robot.is_connected
+
+
+def test_real_kinova_never_sends_a_pose_that_touches_a_virtual_obstacle(arm, port):
+    env = _real_kinova(port, n_obstacles=1, actions="continuous")
+    env.set_seed(0)
+    env.reset()
+    eef, q = env.eef_position, env.qpos
+    state = np.concatenate([q, eef + [0.0, 0.0, -0.3], eef + [0.0, 0.0, -0.06], [0.05]])  # a sphere just below the hand
+    env.reset_to(state)
+    sent = len(arm.moves)
+    td = env.step(env.full_action_spec.zero().update({"action": torch_tensor([0.0, 0.0, -1.0])}))["next"]
+    assert len(arm.moves) == sent and env.blocked == 1  # the arm was not asked to go there
+    assert td["reward"].item() == -10 and td["terminated"].item()
+    assert np.allclose(np.array([from_arm_degrees(d) for d in arm.deg]), q, atol=1e-3)  # it stands where it was
+
+
+def test_real_kinova_bad_options_are_named(arm, port):
+    from robozoo.envs import EnvOptionError, make_env
+
+    with pytest.raises(EnvOptionError, match="one arm: num_envs"):
+        make_env("real:kinova", num_envs=4)
+    with pytest.raises(EnvOptionError, match="valid real tasks are \\['real:braccio', 'real:kinova'\\]"):
+        make_env("real:ur5")
+    with pytest.raises(EnvOptionError, match="n_obstacles"):
+        _real_kinova(port, n_obstacles=12)
+
+
+def torch_tensor(values):
+    import torch
+
+    return torch.tensor(values, dtype=torch.float32)

@@ -89,6 +89,7 @@ EXPERTS: dict[str, Callable] = {
     "zoo:reach-4dof": _zoo,
     "zoo:place-2d": _zoo,
     "zoo:kinova-reach": _kinova,
+    "real:kinova": _kinova,  # the same task on the arm (hardware/kinova_env.py)
     "zoo:tabletop": _tabletop,
     "dmc:reacher-easy": _reacher,
     "dmc:reacher-hard": _reacher,
