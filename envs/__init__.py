@@ -6,8 +6,8 @@
 ['done', 'eef_pose', 'object_poses']
 """
 
-from .base import EnvOptionError, RobozooEnv
+from .base import EnvOptionError, RobozooEnv, observation_index
 from .demo_resets import DemoStateResets
 from .registry import FAMILIES, make_env, parse_spec
 
-__all__ = ["make_env", "parse_spec", "FAMILIES", "RobozooEnv", "EnvOptionError", "DemoStateResets"]
+__all__ = ["make_env", "parse_spec", "FAMILIES", "RobozooEnv", "EnvOptionError", "DemoStateResets", "observation_index"]

@@ -32,6 +32,7 @@ attributes, written into demo files by :mod:`robozoo.replay.hdf5`.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any, Sequence
 
 import torch
@@ -40,7 +41,7 @@ from tensordict.utils import is_non_tensor
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-__all__ = ["RobozooEnv", "EnvOptionError"]
+__all__ = ["RobozooEnv", "EnvOptionError", "observation_index"]
 
 
 class EnvOptionError(ValueError):
@@ -248,3 +249,34 @@ class RobozooEnv(EnvBase):
             f"{type(self).__name__} cannot render: pass a rendering option when making it "
             "(see its docstring) or evaluate without video"
         )
+
+
+#: robomimic's low-dim observation keys of a robot (robot0_eef_pos, robot0_right_eef_quat, ...).
+ROBOMIMIC_ROBOT_KEYS = re.compile(r"robot\d+_((right|left)_)?(eef_pos|eef_quat|gripper_qpos)")
+
+
+def observation_index(env, obs_keys: str) -> list[int] | None:
+    """The ``observation`` entries ``obs_keys`` names (None: all), read from the env's ``observation_layout``:
+    ``"robomimic"`` (robomimic's low-dim keys: each arm's ``eef_pos``, ``eef_quat``, ``gripper_qpos``, and the
+    ``object-state``; an env without a named layout reads all), ``"all"``, or comma-separated layout names.
+
+    Why not all: robosuite's proprio-state holds joint velocities and accelerations whose
+    contact spikes (to ~100 rad/s on Square's insertion) an unnormalised LSTM input cannot absorb;
+    robomimic's policies never see them.
+    """
+    layout = dict(getattr(env, "observation_layout", None) or [])
+    if obs_keys == "all" or (obs_keys == "robomimic" and not layout):
+        return None
+    if not layout:
+        raise ValueError(f"obs_keys {obs_keys!r} needs an env with a named observation layout "
+                         "(robosuite); pass 'all' (--obs-keys all)")
+    if obs_keys == "robomimic":
+        objects = dict(env.observation_groups).get("object-state", slice(0, 0))
+        names = [n for n, sl in layout.items() if ROBOMIMIC_ROBOT_KEYS.fullmatch(n)
+                 or objects.start <= sl.start < objects.stop]
+    else:
+        names = [n.strip() for n in obs_keys.split(",") if n.strip()]
+        if unknown := [n for n in names if n not in layout]:
+            raise ValueError(f"obs_keys names {unknown} not in the env's observation: expected "
+                             f"some of {list(layout)}, or robomimic / all")
+    return [i for n in names for i in range(layout[n].start, layout[n].stop)]

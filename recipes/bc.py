@@ -10,7 +10,6 @@ the last and the best evaluation (the papers report the best checkpoint's).
 from __future__ import annotations
 
 import dataclasses
-import re
 import sys
 import time
 from typing import Literal
@@ -22,7 +21,7 @@ from robozoo.agents import BCActor, BCLoss, BCPolicy, BCRNNActor
 from robozoo.collectors import evaluate
 from robozoo.common import (RunConfig, RunOutputs, apply_smoke, global_rng_state, parse_config, seed_everything,
                             set_global_rng_state)
-from robozoo.envs import make_env
+from robozoo.envs import make_env, observation_index
 from robozoo.replay import make_offline_buffer, make_sequence_buffer, read_demos
 from robozoo.trainers import Updater, pretrain
 
@@ -61,35 +60,6 @@ class Config(RunConfig):
     out: str = "runs/bc"
 
 
-#: robomimic's low-dim observation keys of a robot (robot0_eef_pos, robot0_right_eef_quat, ...).
-ROBOMIMIC_ROBOT_KEYS = re.compile(r"robot\d+_((right|left)_)?(eef_pos|eef_quat|gripper_qpos)")
-
-
-def observation_index(env, obs_keys: str) -> list[int] | None:
-    """The observation entries ``obs_keys`` names (None: all), read from the env's ``observation_layout``.
-
-    Why not all: robosuite's proprio-state holds joint velocities and accelerations whose
-    contact spikes (to ~100 rad/s on Square's insertion) an unnormalised LSTM input cannot absorb;
-    robomimic's policies never see them.
-    """
-    layout = dict(getattr(env, "observation_layout", None) or [])
-    if obs_keys == "all" or (obs_keys == "robomimic" and not layout):
-        return None
-    if not layout:
-        raise SystemExit(f"recipes/bc.py: --obs-keys {obs_keys!r} needs an env with a named observation layout "
-                         "(robosuite); pass --obs-keys all")
-    if obs_keys == "robomimic":
-        objects = dict(env.observation_groups).get("object-state", slice(0, 0))
-        names = [n for n, sl in layout.items() if ROBOMIMIC_ROBOT_KEYS.fullmatch(n)
-                 or objects.start <= sl.start < objects.stop]
-    else:
-        names = [n.strip() for n in obs_keys.split(",") if n.strip()]
-        if unknown := [n for n in names if n not in layout]:
-            raise SystemExit(f"recipes/bc.py: --obs-keys names {unknown} not in the env's observation: expected "
-                             f"some of {list(layout)}, or robomimic / all")
-    return [i for n in names for i in range(layout[n].start, layout[n].stop)]
-
-
 #: What --smoke changes (fields left at their defaults).
 SMOKE = dict(steps=200, eval_every=200, eval_episodes=2, hidden=32, batch_size=16)
 
@@ -107,7 +77,10 @@ def main(cfg: Config) -> dict:
         options["horizon" if args["env_name"].startswith("robosuite:") else "max_steps"] = cfg.horizon
     env = TransformedEnv(make_env(args["env_name"], **options), InitTracker())  # is_init resets the RNN state
     obs_dim, act_dim = episodes[0]["observation"].shape[-1], episodes[0]["action"].shape[-1]
-    index = observation_index(env.base_env, cfg.obs_keys)
+    try:
+        index = observation_index(env.base_env, cfg.obs_keys)
+    except ValueError as err:
+        raise SystemExit(f"recipes/bc.py: {err}") from err
     if cfg.model == "bc_rnn":
         actor = BCRNNActor(obs_dim, act_dim, rnn_hidden=cfg.hidden, gmm_modes=cfg.gmm_modes, obs_index=index)
         sample = make_sequence_buffer(episodes, cfg.seq_len, batch_size=cfg.batch_size, pad=cfg.pad_windows)

@@ -27,7 +27,8 @@ from robozoo.agents.dynamics import JointLimitedDynamics, make_dynamics, random_
 from robozoo.collectors import evaluate, make_ik_baseline
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
-from robozoo.trainers import TimedPolicy, collect_planner_dataset, distill_actor, model_based_online, model_rows
+from robozoo.trainers import (TimedPolicy, collect_planner_dataset, distill_actor, log_and_checkpoint,
+                              model_based_online, model_rows)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,11 +97,9 @@ def make_model(cfg: Config, env):
 
 
 def run(cfg: Config) -> dict:
-    """One run: returns (and writes to ``DIR/summary.json``) success rate, fit and planning times.
-
-    Checkpointed after every refit of the online phase; ``--resume`` replays the env through the
-    logged actions and continues as the uninterrupted run (tests/test_resume.py kills one)."""
-    out = RunOutputs(cfg.out, cfg, total_env_steps=cfg.warmup + cfg.train_episodes * 50, logger=cfg.logger,
+    """One run: returns (and writes to ``DIR/summary.json``) success rate, fit and planning times. Checkpointed at
+    each online refit; ``--resume`` continues exactly (:func:`robozoo.trainers.model_based_online`)."""
+    out = RunOutputs(cfg.out, cfg, total_env_steps=cfg.warmup + 50 * cfg.train_episodes, logger=cfg.logger,
                      resume=cfg.resume)
     resume = out.load_checkpoint()
     seed_everything(cfg.seed)
@@ -119,17 +118,9 @@ def run(cfg: Config) -> dict:
         result["fit_s"] = time.perf_counter() - t0
         acting, planner = make_arm_planner(env, DynamicsModelEnv.from_env(env, model), cfg.search, seed=cfg.seed)
         if cfg.model != "kinematics":
-            def on_refit(state: dict) -> None:  # the online phase's metrics and its checkpoint
-                step = cfg.warmup + state["counts"]["steps"]
-                out.advance(step - out.env_steps)
-                n = state["counts"]["episodes"]
-                out.log({"train/online_episodes": n, "train/model_transitions": len(state["data"]["action"]),
-                         "train/online_success_rate": state["counts"]["successes"] / max(n, 1)}, step)
-                out.save_checkpoint(state, step)
-
-            data, online = model_based_online(env, model, acting, data, episodes=cfg.train_episodes,
+            data, online = model_based_online(env, model, acting, data, episodes=cfg.train_episodes, resume=resume,
                                               refit_every=cfg.refit_every, max_transitions=cfg.max_transitions,
-                                              final_refit=cfg.final_refit, on_refit=on_refit, resume=resume)
+                                              final_refit=cfg.final_refit, on_refit=log_and_checkpoint(out, cfg.warmup))
             result.update(online, fit_s=result["fit_s"] + online["refit_s"], transitions=len(data))
         policy = TimedPolicy(acting)
     res = evaluate(eval_env, policy, cfg.eval_episodes)
@@ -145,8 +136,7 @@ def run(cfg: Config) -> dict:
         result.update(planner_success_rate=result["success_rate"], success_rate=res["success_rate"],
                       length_mean=res["length_mean"], distill_s=time.perf_counter() - t0, distill_pairs=len(dataset),
                       actor_ms_per_action=actor.ms_per_action, distill_val_mse=fitted.val_mse)
-    paths = out.finish(result)  # + wall_s (summed over resumed sessions), env_steps, config
-    return json.loads(paths["summary"].read_text())
+    return json.loads(out.finish(result)["summary"].read_text())  # + wall_s (over resumed sessions), config
 
 
 def main(cfg: Config) -> dict:

@@ -116,8 +116,7 @@ def test_an_actor_reads_only_its_obs_index_entries():
 
 
 def test_robomimic_obs_keys_are_eef_pose_gripper_and_object_state():
-    from robozoo.envs import make_env
-    from robozoo.recipes.bc import observation_index
+    from robozoo.envs import make_env, observation_index
 
     env = make_env("robosuite:NutAssemblySquare", horizon=5)
     index = observation_index(env, "robomimic")
@@ -128,11 +127,11 @@ def test_robomimic_obs_keys_are_eef_pose_gripper_and_object_state():
     assert len(index) == 23 and not set(index) & set(range(layout["robot0_joint_vel"].start, layout["robot0_joint_vel"].stop))
     assert observation_index(env, "robot0_eef_pos") == [layout["robot0_eef_pos"].start + i for i in range(3)]
     assert observation_index(env, "all") is None
-    with pytest.raises(SystemExit, match="'cube_pos'.*not in the env's observation"):
+    with pytest.raises(ValueError, match="'cube_pos'.*not in the env's observation"):
         observation_index(env, "robot0_eef_pos,cube_pos")
     zoo = make_env("zoo:reach-2dof")  # no named layout: robomimic's default reads everything, a name is refused
     assert observation_index(zoo, "robomimic") is None
-    with pytest.raises(SystemExit, match="--obs-keys all"):
+    with pytest.raises(ValueError, match="--obs-keys all"):
         observation_index(zoo, "robot0_eef_pos")
 
 

@@ -18,10 +18,10 @@ from .update import Updater, metric_names, soft_update_, tune_malloc
 from .off_policy import Trainer
 from .collection import COLLECTORS, Collection
 from .offline import pretrain
-from .model_based import MODEL_KEYS, TimedPolicy, model_based_online, model_rows
+from .model_based import MODEL_KEYS, TimedPolicy, log_and_checkpoint, model_based_online, model_rows
 from .distill import DistillResult, collect_planner_dataset, distill_actor, planner_labels
 from .recipe import OffPolicyConfig, OffPolicyRun
 
 __all__ = ["Updater", "metric_names", "soft_update_", "tune_malloc", "Trainer", "COLLECTORS", "Collection", "pretrain", "MODEL_KEYS", "TimedPolicy", "model_rows",
-           "model_based_online", "DistillResult", "collect_planner_dataset", "distill_actor", "planner_labels",
+           "model_based_online", "log_and_checkpoint", "DistillResult", "collect_planner_dataset", "distill_actor", "planner_labels",
            "OffPolicyConfig", "OffPolicyRun"]

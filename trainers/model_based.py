@@ -19,7 +19,7 @@ from ..agents.dynamics import DynamicsModel
 from ..common.config import global_rng_state, set_global_rng_state
 from .action_log import ActionLog, replay_actions
 
-__all__ = ["TimedPolicy", "model_based_online", "model_rows", "MODEL_KEYS"]
+__all__ = ["TimedPolicy", "model_based_online", "model_rows", "MODEL_KEYS", "log_and_checkpoint"]
 
 #: what a dynamics model fits on
 MODEL_KEYS = ("observation", "action", ("next", "observation"))
@@ -127,3 +127,19 @@ def model_based_online(env: EnvBase, model: DynamicsModel, policy: Callable[[Ten
             checkpoint()
     return data, {"refits": c["fits"], "refit_s": c["fit_s"], "online_episodes": c["episodes"],
                   "online_env_steps": c["steps"], "online_success_rate": c["successes"] / max(c["episodes"], 1)}
+
+
+def log_and_checkpoint(run, offset: int = 0) -> Callable[[dict], None]:
+    """An ``on_refit`` for :func:`model_based_online` that logs the online phase to a
+    :class:`~robozoo.common.RunOutputs` and writes its state as the run's checkpoint, at env step
+    ``offset`` (the warm-up's transitions) + the online steps."""
+
+    def on_refit(state: dict) -> None:
+        counts = state["counts"]
+        step = offset + counts["steps"]
+        run.advance(step - run.env_steps)
+        run.log({"train/online_episodes": counts["episodes"], "train/model_transitions": len(state["data"]["action"]),
+                 "train/online_success_rate": counts["successes"] / max(counts["episodes"], 1)}, step)
+        run.save_checkpoint(state, step)
+
+    return on_refit
