@@ -3,7 +3,7 @@ on demos, then TD + a large-margin loss on demo samples, demos kept and prioriti
 
     python recipes/adqn.py [--env zoo:kinova-reach] [--demos 50 | --demos PATH.hdf5] [--pretrain-steps 5000]
         [--keep-demos/--no-keep-demos] [--priority/--no-priority] [--bc] [--lambda-margin 1.0] [--margin 0.8]
-        [--margin-over batch|demos] [--smoke] [--out DIR] [--seed N] [--resume]
+        [--margin-over batch|demos] [--demo-share 0.25] [--smoke] [--out DIR] [--seed N] [--resume]
 
 The paper's comparisons, by flag (``benchmarks/adqn_learning.py`` runs them all):
 
@@ -78,6 +78,8 @@ class Config(OffPolicyConfig):
     """initial importance-sampling exponent, annealed to 1 over the run"""
     demo_bonus: float = 1.0
     """ε_d, priority bonus of demo transitions (DQfD)"""
+    demo_share: float | None = None
+    """None: demos drawn in proportion to their priority mass (DQfD); ρ: a fixed share ρ of every batch, by priority"""
     buffer_size: int = 100_000
     """replay capacity (demos included; they are never evicted)"""
     eps_init: float | None = None
@@ -119,7 +121,7 @@ def make_buffers(cfg: Config, demos):
     def buffer(data):
         return make_prioritized_buffer(cfg.buffer_size, data, alpha=cfg.alpha if cfg.priority else 0.0, beta0=cfg.beta0,
                                        beta_steps=cfg.total_env_steps + cfg.pretrain_steps, demo_bonus=cfg.demo_bonus,
-                                       batch_size=cfg.batch_size)
+                                       batch_size=cfg.batch_size, demo_share=cfg.demo_share)
     demo_buffer = buffer(demos) if demos is not None else None
     online = demo_buffer if (demo_buffer is not None and cfg.keep_demos and not cfg.bc) else buffer(None)
     return demo_buffer, online, (demo_buffer if cfg.bc else online)
@@ -136,14 +138,12 @@ def main(cfg: Config) -> dict:
     prioritised, pretraining = cfg.priority and not cfg.bc, demo_buffer is not None and cfg.pretrain_steps > 0
     pretrained = {}
     if pretraining and run.state is None:  # a resumed run was pre-trained before its first checkpoint
-        hook = demo_buffer.on_critic_step if prioritised else None
-        pretrained = {k: float(v) for k, v in pretrain(updater, demo_buffer.sample, cfg.pretrain_steps,
-                                                       on_critic_step=hook).items()}
+        pretrained = {k: float(v) for k, v in pretrain(updater, demo_buffer.sample, cfg.pretrain_steps, on_critic_step=(
+            demo_buffer.on_critic_step if prioritised else None)).items()}
         run.run.log({f"train/pretrain_{k.split('/')[-1]}": v for k, v in pretrained.items()}, 0)
     updater.on_critic_step = sampled.on_critic_step if prioritised else None
     warmup = cfg.warmup_steps if cfg.warmup_steps is not None else (0 if pretraining else 1000)
-    return run.train("ADQN", policy, updater, sampled.sample, online, warmup_steps=warmup,
-                     summary={"pretrain": pretrained})
+    return run.train("ADQN", policy, updater, sampled.sample, online, warmup_steps=warmup, summary={"pretrain": pretrained})
 
 
 if __name__ == "__main__":

@@ -256,6 +256,12 @@ class DemoPrioritizedSampler(Sampler):
             :data:`DQFD_DEMO_BONUS` (DQfD).
         n_demo: slots ``[0, n_demo)`` hold demonstrations (:class:`DemoKeepingWriter`'s
             layout; :func:`seed_demos` sets it).
+        demo_share: ``None`` (DQfD): one proportional draw over all slots, so the demos' share of
+            a batch is their share of the priority mass and falls as agent data grows. ``ρ`` in
+            ``[0, 1]``: ``round(ρ·B)`` rows drawn by priority among the demo slots and the rest
+            among the agent slots (Ape-X DQfD's fixed demo ratio; RLPD's symmetric split with
+            priorities), with weights from that draw's ``P(i) = ρ_g · p_i^α / Σ_{k∈g} p_k^α``
+            (all rows from demos while no agent row is stored).
 
     ``sample(storage, B)`` returns ``(index [B] int64, {"priority_weight": w [B] float32})``
     and then advances :attr:`steps` by one. ``update_priority(index, priority)`` takes
@@ -272,13 +278,17 @@ class DemoPrioritizedSampler(Sampler):
     """
 
     def __init__(self, capacity: int, *, alpha: float = 0.6, beta0: float = 0.4, beta_steps: int | None = None,
-                 eps: float = DQFD_AGENT_EPS, demo_bonus: float = DQFD_DEMO_BONUS, n_demo: int = 0) -> None:
+                 eps: float = DQFD_AGENT_EPS, demo_bonus: float = DQFD_DEMO_BONUS, n_demo: int = 0,
+                 demo_share: float | None = None) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, (int, np.integer)) or capacity < 1:
             raise ValueError(f"DemoPrioritizedSampler: capacity must be an int >= 1 (the storage's size), got {capacity!r}")
         _check_hyper(alpha=alpha, beta0=beta0, beta_steps=beta_steps, eps=eps, demo_bonus=demo_bonus)
         self.capacity = int(capacity)
         self.alpha, self.beta0, self.beta_steps = float(alpha), float(beta0), beta_steps
         self.eps, self.demo_bonus = float(eps), float(demo_bonus)
+        if demo_share is not None and not 0.0 <= demo_share <= 1.0:
+            raise ValueError(f"DemoPrioritizedSampler: demo_share must be None (proportional) or in [0, 1], got {demo_share!r}")
+        self.demo_share = None if demo_share is None else float(demo_share)
         self.n_demo = n_demo
         #: progress of the β schedule: sample() calls so far, unless set explicitly.
         self.steps = 0
@@ -387,11 +397,26 @@ class DemoPrioritizedSampler(Sampler):
             raise RuntimeError("DemoPrioritizedSampler: every stored transition has priority 0 (zero TD errors with "
                                "eps=0); build the sampler with eps > 0")
         g = self._rng if isinstance(self._rng, torch.Generator) and self._rng.device.type == "cpu" else None
-        mass = torch.rand(batch_size, dtype=torch.float64, generator=g).numpy() * total  # u ~ U[0, Σ_k p_k^α)
-        index = self._tree.find_prefix(mass)  # P(i) = p_i^α / Σ_k p_k^α (Schaul et al., Eq. 1)
-        beta = self.beta
-        # w_i = (N·P(i))^−β / max_j w_j = (p_i^α / min_j p_j^α)^−β: N and Σ cancel (Schaul et al., Sec. 3.4)
-        weight = (self._tree[index] / self._tree.min) ** (-beta)
+        u = torch.rand(batch_size, dtype=torch.float64, generator=g).numpy()
+        beta, d = self.beta, self._n_demo
+        if self.demo_share is None or d == 0 or n <= d:
+            index = self._tree.find_prefix(u * total)  # P(i) = p_i^α / Σ_k p_k^α (Schaul et al., Eq. 1)
+            # w_i = (N·P(i))^−β / max_j w_j = (p_i^α / min_j p_j^α)^−β: N and Σ cancel (Schaul et al., Sec. 3.4)
+            weight = (self._tree[index] / self._tree.min) ** (-beta)
+        else:  # a fixed share: round(ρ·B) rows by priority within the demo slots, the rest within the agent slots
+            leaves = self._tree.leaves
+            mass_demo = float(leaves[:d].sum())
+            k = int(round(self.demo_share * batch_size))
+            lo = np.r_[np.zeros(k), np.full(batch_size - k, mass_demo)]
+            width = np.r_[np.full(k, mass_demo), np.full(batch_size - k, total - mass_demo)]
+            index = self._tree.find_prefix(np.minimum(lo + u * width, np.nextafter(lo + width, lo)))
+            index[:k], index[k:] = np.minimum(index[:k], d - 1), np.maximum(index[k:], d)  # (the tree's rounding)
+            share = np.r_[np.full(k, self.demo_share), np.full(batch_size - k, 1.0 - self.demo_share)]
+            prob = share * self._tree[index] / width  # P(i) = ρ_g · p_i^α / Σ_{k∈g} p_k^α
+            p_min = min(p for p in (self.demo_share * leaves[:d].min() / mass_demo if self.demo_share > 0 else np.inf,
+                                    (1 - self.demo_share) * leaves[d:n].min() / (total - mass_demo)
+                                    if self.demo_share < 1 else np.inf))
+            weight = (prob / p_min) ** (-beta)  # w_i = (N·P(i))^−β / max_j w_j
         self.steps += 1
         return torch.from_numpy(index), {_WEIGHT_KEY: torch.from_numpy(weight.astype(np.float32))}
 
@@ -460,6 +485,7 @@ class DemoPrioritizedSampler(Sampler):
         return {
             "capacity": self.capacity, "alpha": self.alpha, "beta0": self.beta0, "beta_steps": self.beta_steps,
             "eps": self.eps, "demo_bonus": self.demo_bonus, "n_demo": self._n_demo, "steps": self.steps,
+            "demo_share": self.demo_share,
             "max_priority": self._max_priority,
             "priority": torch.from_numpy(self._priority.copy()), "written": torch.from_numpy(self._written.copy()),
         }
@@ -472,6 +498,7 @@ class DemoPrioritizedSampler(Sampler):
         self.beta_steps = state_dict["beta_steps"]
         self.eps, self.demo_bonus = float(state_dict["eps"]), float(state_dict["demo_bonus"])
         self.n_demo, self.steps = int(state_dict["n_demo"]), int(state_dict["steps"])
+        self.demo_share = state_dict.get("demo_share")  # (absent from checkpoints before it: proportional)
         self._max_priority = float(state_dict["max_priority"])
         self._priority = torch.as_tensor(state_dict["priority"]).to(torch.float64).numpy().copy()
         self._written = torch.as_tensor(state_dict["written"]).to(torch.bool).numpy().copy()
@@ -761,7 +788,8 @@ def make_prioritized_buffer(capacity: int, demos: TensorDictBase | Sequence[Tens
                             *, alpha: float = 0.6, beta0: float = 0.4, beta_steps: int | None = None,
                             eps: float = DQFD_AGENT_EPS, demo_bonus: float = DQFD_DEMO_BONUS, batch_size: int | None = None,
                             keys: Sequence[NestedKey] | None = None, device: str | torch.device = "cpu",
-                            generator: torch.Generator | None = None) -> DemoPrioritizedReplayBuffer:
+                            generator: torch.Generator | None = None,
+                            demo_share: float | None = None) -> DemoPrioritizedReplayBuffer:
     """ADQN / DQfD's replay buffer: demos kept and prioritised with a bonus, agent data FIFO.
 
     Args:
@@ -769,8 +797,8 @@ def make_prioritized_buffer(capacity: int, demos: TensorDictBase | Sequence[Tens
         demos: demonstrations to preload in slots ``[0, N)`` (see :func:`seed_demos`), or ``None``.
 
     Keyword Args:
-        alpha, beta0, beta_steps, eps, demo_bonus: :class:`DemoPrioritizedSampler`'s
-            (α = 0.6, β0 = 0.4 from Schaul et al.; ε_a = 0.001, ε_d = 1.0 from DQfD).
+        alpha, beta0, beta_steps, eps, demo_bonus, demo_share: :class:`DemoPrioritizedSampler`'s
+            (α = 0.6, β0 = 0.4 from Schaul et al.; ε_a = 0.001, ε_d = 1.0 from DQfD; proportional demos).
         batch_size: transitions per ``buffer.sample()``.
         keys: the demo keys to keep (:func:`seed_demos`).
         device: where the storage lives.
@@ -786,7 +814,7 @@ def make_prioritized_buffer(capacity: int, demos: TensorDictBase | Sequence[Tens
     if isinstance(capacity, bool) or not isinstance(capacity, (int, np.integer)) or capacity < 1:
         raise ValueError(f"make_prioritized_buffer: capacity must be an int >= 1, got {capacity!r}")
     sampler = DemoPrioritizedSampler(capacity, alpha=alpha, beta0=beta0, beta_steps=beta_steps, eps=eps,
-                                     demo_bonus=demo_bonus)
+                                     demo_bonus=demo_bonus, demo_share=demo_share)
     buffer = DemoPrioritizedReplayBuffer(storage=LazyTensorStorage(capacity, device=device), sampler=sampler,
                                          writer=DemoKeepingWriter(), batch_size=batch_size, generator=generator)
     if demos is not None:

@@ -352,3 +352,33 @@ def test_demo_writes_are_checked():
         buffer.extend(transitions(2).exclude(("next", "reward")))
     with pytest.raises(TypeError, match="DemoKeepingWriter"):
         seed_demos(ReplayBuffer(storage=LazyTensorStorage(10)), transitions(3))
+
+
+def test_a_fixed_demo_share_draws_that_many_demo_rows_by_priority_with_its_own_weights():
+    """demo_share ρ: round(ρ·B) rows among the demo slots and the rest among the agent slots, each by p^α within
+    its group; w_i = (P(i) / min_j P(j))^−β with P(i) = ρ_g p_i^α / Σ_g p^α (hand-computed below)."""
+    from robozoo.replay.prioritized import DemoPrioritizedSampler
+
+    class Storage(list):
+        pass
+
+    sampler = DemoPrioritizedSampler(10, alpha=1.0, beta0=1.0, eps=0.0, demo_bonus=0.0, n_demo=2, demo_share=0.25)
+    sampler.extend(torch.arange(5))
+    sampler.update_priority(torch.arange(5), torch.tensor([1.0, 3.0, 1.0, 1.0, 2.0]))  # demos 1, 3; agent 1, 1, 2
+    torch.manual_seed(0)
+    counts, weights = np.zeros(5), {}
+    for _ in range(2000):
+        index, info = sampler.sample(Storage(range(5)), 8)
+        assert (index[:2] < 2).all() and (index[2:] >= 2).all()  # exactly 2 of 8 from the demos
+        np.add.at(counts, index.numpy(), 1)
+        weights.update(zip(index.tolist(), info["priority_weight"].tolist()))
+    assert np.allclose(counts[:2] / counts[:2].sum(), [0.25, 0.75], atol=0.02)  # p^α within the demo group
+    assert np.allclose(counts[2:] / counts[2:].sum(), [0.25, 0.25, 0.5], atol=0.02)
+    P = np.array([0.25 * 1 / 4, 0.25 * 3 / 4, 0.75 * 1 / 4, 0.75 * 1 / 4, 0.75 * 2 / 4])  # ρ_g p_i / Σ_g p
+    assert np.allclose([weights[i] for i in range(5)], (P / P.min()) ** -1.0, rtol=1e-6)
+    # proportional (None) while no agent row is stored; a share outside [0, 1] is refused
+    only_demos = DemoPrioritizedSampler(10, alpha=1.0, eps=0.0, demo_bonus=0.0, n_demo=2, demo_share=0.25)
+    only_demos.extend(torch.arange(2))
+    assert (only_demos.sample(Storage(range(2)), 8)[0] < 2).all()
+    with pytest.raises(ValueError, match="demo_share must be None"):
+        DemoPrioritizedSampler(10, demo_share=1.5)
