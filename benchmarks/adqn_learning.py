@@ -26,7 +26,9 @@ from learning_sweep import sweep
 
 VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only": ["--no-keep-demos"],
             "adqn_no_priority": ["--no-priority"], "adqn_1step": ["--n-step", "0"],
-            "adqn_margin_demos": ["--margin-over", "demos"]}
+            "adqn_margin_demos": ["--margin-over", "demos"],
+            # a fixed demo share of every batch (issue 18): RLPD's symmetric split, Ape-X DQfD's 25 %
+            "adqn_share50": ["--demo-share", "0.5"], "adqn_share25": ["--demo-share", "0.25"]}
 TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
 
 if __name__ == "__main__":
