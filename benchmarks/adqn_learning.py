@@ -15,6 +15,8 @@ Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
 ``adqn_no_priority``  ``--no-priority``: uniform replay
 ``adqn_1step``        ``--n-step 0``: one-step TD only (no DQfD n-step term)
 ``adqn_margin_demos`` ``--margin-over demos``: the margin averaged over demo rows (issue 18)
+``adqn_share50``      ``--demo-share 0.5``: half of every batch from the demos, by priority (issue 18)
+``adqn_share25``      ``--demo-share 0.25``: a quarter (Ape-X DQfD's demo ratio)
 ====================  ==============================================================
 
 Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
