@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Literal
 
 from robozoo.collectors import write_demo_video
-from robozoo.collectors.mimicgen import generate, multi_arm_spec, progress_logger, sources_file
+from robozoo.collectors.mimicgen import GenerationShortfall, generate, multi_arm_spec, progress_logger, sources_file
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
 from robozoo.replay import read_demos
@@ -69,14 +69,21 @@ def main(cfg: Config) -> dict:
     horizon = cfg.horizon or spec.horizon
     path = sources_file(cfg.sources, spec, out, horizon=horizon, seed=cfg.seed)
     env_kwargs = {**spec.env_kwargs, "horizon": horizon}
-    stats = generate(path, cfg.generate, out, spec, env_kwargs=env_kwargs, workers=cfg.workers,
-                     backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
-                     progress=progress_logger(run, cfg.generate), guarantee=not cfg.smoke, resume=cfg.resume)
+    try:
+        stats = generate(path, cfg.generate, out, spec, env_kwargs=env_kwargs, workers=cfg.workers,
+                         backend=cfg.backend, seed=cfg.seed, max_attempts=cfg.max_attempts, method=cfg.method,
+                         progress=progress_logger(run, cfg.generate), guarantee=not cfg.smoke, resume=cfg.resume)
+    except GenerationShortfall as err:  # what succeeded is written: finish the run's outputs, then say so
+        stats, short = err.stats, err
+    else:
+        short = None
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
     if cfg.video and stats["successes"]:  # one generated demo, re-rendered from its states
         episode = read_demos(out / "demo.hdf5", demos=["demo_0"])[0][0]
         summary["video"] = str(write_demo_video(make_env(spec.env, **env_kwargs), episode, out / "demo_0.mp4"))
     run.finish(summary)
+    if short is not None:
+        raise SystemExit(f"recipes/dexmimicgen.py: {short}")
     print(f"{cfg.method} on {spec.env}: {stats['successes']} successes in {stats['attempts']} attempts "
           f"(generation rate {stats['generation_rate']:.1%}), {stats['wall_s']:.0f} s, "
           f"{stats['env_steps_per_s']:.0f} env steps/s on {cfg.workers} worker(s); wrote {out / 'demo.hdf5'}")

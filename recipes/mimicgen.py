@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from robozoo.collectors.mimicgen import generate, progress_logger, sources_file, task_spec
+from robozoo.collectors.mimicgen import GenerationShortfall, generate, progress_logger, sources_file, task_spec
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 
 
@@ -67,12 +67,19 @@ def main(cfg: Config) -> dict:
     spec = dataclasses.replace(task_spec(cfg.task, **overrides), settle_tolerance=cfg.settle_tolerance)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
     path = sources_file(cfg.sources, spec, out, horizon=cfg.horizon, seed=cfg.seed)
-    stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
-                     backend=cfg.backend, ray_address=cfg.ray_address, seed=cfg.seed, max_attempts=cfg.max_attempts,
-                     method=cfg.method, noise=cfg.action_noise, progress=progress_logger(run, cfg.generate),
-                     guarantee=not cfg.smoke, resume=cfg.resume)
+    try:
+        stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
+                         backend=cfg.backend, ray_address=cfg.ray_address, seed=cfg.seed, max_attempts=cfg.max_attempts,
+                         method=cfg.method, noise=cfg.action_noise, progress=progress_logger(run, cfg.generate),
+                         guarantee=not cfg.smoke, resume=cfg.resume)
+    except GenerationShortfall as err:  # what succeeded is written: finish the run's outputs, then say so
+        stats, short = err.stats, err
+    else:
+        short = None
     summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
     run.finish(summary)
+    if short is not None:
+        raise SystemExit(f"recipes/mimicgen.py: {short}")
     print(f"{cfg.method} on {spec.env}: {stats['successes']} successes in {stats['attempts']} attempts "
           f"(generation rate {stats['generation_rate']:.1%}), {stats['wall_s']:.0f} s, "
           f"{stats['seconds_per_demo'] or float('nan'):.2f} s per demo, {stats['env_steps_per_s']:.0f} env steps/s "

@@ -162,6 +162,22 @@ def test_mimicgen_recipe_smoke(tmp_path):
     assert (out / "sources.hdf5").exists() and (out / "stats.json").exists()
 
 
+def test_a_recipe_that_runs_out_of_attempts_finishes_its_outputs_then_says_so(lift_sources, tmp_path):
+    """--max-attempts below what --generate needs: the run's summary and files are written (what succeeded is
+    kept), then it exits non-zero naming the shortfall and the fix."""
+    from robozoo.common import parse_config
+    from robozoo.recipes import mimicgen
+
+    path, _, _ = lift_sources
+    out = tmp_path / "short"
+    cfg = parse_config(mimicgen.Config, ["--sources", str(path), "--generate", "3", "--max-attempts", "1", "--workers",
+                                         "0", "--horizon", "150", "--out", str(out)])
+    with pytest.raises(SystemExit, match=r"generated [01]/3 demos in 1 attempts.*raise max_attempts"):
+        mimicgen.main(cfg)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["attempts"] == 1 and s["demos_written"] == s["successes"] <= 1 and (out / "stats.json").exists()
+
+
 # ----------------------------------------------------------------------------- bad input (no simulator)
 def _episode(T=6, signal=None, target=True):
     eye = torch.eye(4).expand(T, 1, 4, 4).clone()

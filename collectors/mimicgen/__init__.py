@@ -15,7 +15,7 @@ It reads only the env's TensorDict keys, ``controller_frames()`` and ``reset``/`
 so any env that provides them can be augmented.
 """
 
-from .datagen import collect_sources, demo_noise_attempt, generate, progress_logger, sources_file
+from .datagen import GenerationShortfall, collect_sources, demo_noise_attempt, generate, progress_logger, sources_file
 from .generate import Attempt, MimicGenPolicy, end_episode, generate_attempt, rollout
 from .multiarm import (MULTI_ARM_TASKS, Coordination, MultiArmPolicy, MultiArmSpec, Ordering, Scheduler,
                        multi_arm_spec, simulate_schedule)
@@ -25,6 +25,7 @@ from .source import SourceDemo, SourceError, add_target_poses, load_sources, pre
 from .spec import SELECTION_STRATEGIES, TASKS, Subtask, TaskSpec, task_spec
 
 __all__ = [
+    "GenerationShortfall",
     "collect_sources", "generate", "demo_noise_attempt", "progress_logger", "sources_file", "Attempt", "MimicGenPolicy", "end_episode", "generate_attempt",
     "rollout",
     "ControllerFrame", "action_from_target", "interpolate_poses", "pose_distance", "target_from_action",

@@ -36,7 +36,7 @@ from .multiarm import MultiArmPolicy, MultiArmSpec
 from .source import add_target_poses, load_sources
 from .spec import TaskSpec
 
-__all__ = ["collect_sources", "generate", "demo_noise_attempt"]
+__all__ = ["collect_sources", "generate", "demo_noise_attempt", "GenerationShortfall"]
 
 
 def collect_sources(env, expert, n: int, *, tail: int = 10, max_attempts: int | None = None) -> list:
@@ -415,10 +415,19 @@ def generate(
     (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
     log.remove()  # the run is complete: its files replace the log
     if guarantee and len(good) < num_demos:
-        raise RuntimeError(f"generated {len(good)}/{num_demos} demos in {stats['attempts']} attempts (generation "
-                           f"rate {stats['generation_rate']:.1%}); kept what succeeded in {out / 'demo.hdf5'}: raise "
-                           "max_attempts or check the sources")
+        raise GenerationShortfall(f"generated {len(good)}/{num_demos} demos in {stats['attempts']} attempts "
+                                  f"(generation rate {stats['generation_rate']:.1%}); kept what succeeded in "
+                                  f"{out / 'demo.hdf5'}: raise max_attempts or check the sources", stats)
     return stats
+
+
+class GenerationShortfall(RuntimeError):
+    """``generate(guarantee=True)`` ran out of ``max_attempts`` short of ``num_demos``; what succeeded is
+    written, and ``stats`` is the run's (a recipe finishes its outputs with it, then reports the shortfall)."""
+
+    def __init__(self, message: str, stats: dict) -> None:
+        super().__init__(message)
+        self.stats = stats
 
 
 def _ray_lost_errors() -> tuple:
