@@ -322,10 +322,10 @@ def test_the_model_learns_what_the_arm_did_not_what_the_safety_layer_refused(twi
     assert refused > 0  # the safety layer stepped in at least once
 
 
-def test_analytic_ik_reaches_detected_objects_on_the_twin():
+def test_analytic_ik_reaches_detected_objects_on_the_twin(tmp_path):
     from robozoo.recipes.mbrl_arm import Config, main
 
-    result = main(Config(task="twin:braccio", model="ik", eval_episodes=3, smoke=True))
+    result = main(Config(task="twin:braccio", model="ik", eval_episodes=3, smoke=True, out=str(tmp_path / "ik")))
     assert result["success_rate"] >= 0.8 and result["detection_error_mm_max"] < 15
 
 
