@@ -545,10 +545,13 @@ class HeldActionPolicy(nn.Module):
 
     def loop_state(self) -> dict:
         """The plans being acted on (a resumed run continues them) and the planner's :meth:`CMAESPlanner.loop_state`."""
-        return {"action": self._action, "left": self._left, "plans": self.plans, "planner": self.planner.loop_state()}
+        clone = lambda t: None if t is None else t.clone()  # noqa: E731  (they are changed in place as it acts)
+        return {"action": clone(self._action), "left": clone(self._left), "plans": self.plans,
+                "planner": self.planner.loop_state()}
 
     def load_loop_state(self, state: dict) -> None:
-        self._action, self._left, self.plans = state["action"], state["left"], state["plans"]
+        clone = lambda t: None if t is None else t.clone()  # noqa: E731
+        self._action, self._left, self.plans = clone(state["action"]), clone(state["left"]), state["plans"]
         self.planner.load_loop_state(state["planner"])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

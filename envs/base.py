@@ -279,4 +279,7 @@ def observation_index(env, obs_keys: str) -> list[int] | None:
         if unknown := [n for n in names if n not in layout]:
             raise ValueError(f"obs_keys names {unknown} not in the env's observation: expected "
                              f"some of {list(layout)}, or robomimic / all")
+    if not names:
+        raise ValueError(f"obs_keys {obs_keys!r} names no observation entry: expected robomimic, all, or some of "
+                         f"{list(layout)}")
     return [i for n in names for i in range(layout[n].start, layout[n].stop)]

@@ -18,13 +18,17 @@ The sim model is the arm's twin; a step goes:
 
 At reset the twin draws the episode as the sim does (start, target, obstacles), then the arm is
 driven to the start joints in steps the safety layer accepts (each at most 95 % of its maximum
-step), and the twin takes the joints it reaches. ``replayable`` is False: a resumed run must not
+step, no faster than its rate limit), and the twin takes the joints it reaches. The obstacles are
+the episode's: they are checked from its first step on, not on the way to its start (the sim
+places the arm there directly). ``replayable`` is False: a resumed run must not
 drive the arm through its past (the Trainer and the MBRL loop start new episodes instead).
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+import time
 
 import mujoco
 import numpy as np
@@ -60,6 +64,7 @@ class RealKinovaReachEnv(KinovaReachEnv):
         self.blocked = 0  # commands not sent: the twin's arm touched a virtual obstacle
         self.sent = 0
         self._driving = False
+        self._last_command = -np.inf
 
     def _measured(self) -> np.ndarray:
         if not self.robot.is_connected:
@@ -72,7 +77,15 @@ class RealKinovaReachEnv(KinovaReachEnv):
         self.configuration.update(q)
         mujoco.mj_collision(self.model, self.data)
 
+    def _wait_for_rate(self) -> None:
+        """Keep to the safety layer's rate limit (a command sooner than ``min_period`` after the last is refused)."""
+        wait = (self.robot.limits.min_period or 0.0) - (time.monotonic() - self._last_command)
+        if wait > 0:
+            time.sleep(wait)
+        self._last_command = time.monotonic()
+
     def _send(self, q: np.ndarray) -> None:
+        self._wait_for_rate()
         self.robot.send_action({k: float(v) for k, v in zip(_KEYS, q)})
         self.sent += 1
         self._mirror(self._measured())
@@ -84,6 +97,7 @@ class RealKinovaReachEnv(KinovaReachEnv):
             gap = start - q
             if np.abs(gap).max() <= self.reset_tolerance:
                 break
+            self._wait_for_rate()
             self.robot.send_action({k: float(v) for k, v in
                                     zip(_KEYS, q + (gap if step is None else np.clip(gap, -0.95 * step, 0.95 * step)))})
             q_now = self._measured()
@@ -92,7 +106,7 @@ class RealKinovaReachEnv(KinovaReachEnv):
                                     f"{self.robot.violations[-1:] or 'no refusal recorded'}); joints "
                                     f"{np.round(q_now, 3).tolist()}, start {np.round(start, 3).tolist()}")
             q = q_now
-        else:
+        if np.abs(start - q).max() > self.reset_tolerance:
             raise HardwareError(f"real:kinova: the start was not reached in {self.max_reset_commands} commands "
                                 f"(largest gap {np.abs(start - q).max():.3f} rad); raise max_reset_commands")
         self._mirror(q)
@@ -135,7 +149,7 @@ def make_kinova_env(name: str = "kinova", *, ip: str = "192.168.1.10", port: int
                     password: str = "admin", safety: SafetyLimits | None = None, robot: SafeRobot | None = None,
                     actions: str = "discrete", n_obstacles: int = 3, step_size: float = 0.02, tolerance: float = 0.02,
                     max_steps: int = 100, ik_iterations: int = 1, max_reset_commands: int = 200,
-                    num_envs: int | None = None, device: Any = "cpu") -> RealKinovaReachEnv:
+                    reset_tolerance: float = 1e-3, num_envs: int | None = None, device: Any = "cpu") -> RealKinovaReachEnv:
     """``real:kinova``: the Gen3 at ``ip:port`` (or the given ``robot``) behind ``safety`` (default
     :func:`~.kinova.gen3_limits`), with ``zoo:kinova-reach``'s task options (:class:`~robozoo.envs.kinova.KinovaReachEnv`)."""
     if num_envs not in (None, 1):
@@ -144,4 +158,5 @@ def make_kinova_env(name: str = "kinova", *, ip: str = "192.168.1.10", port: int
                 ik_iterations=ik_iterations)
     if robot is None:  # not connected yet: the first reset connects
         robot = KinovaGen3(ip, port=port, username=username, password=password, safety=safety)
-    return RealKinovaReachEnv(robot, max_reset_commands=max_reset_commands, device=device, **task)
+    return RealKinovaReachEnv(robot, max_reset_commands=max_reset_commands, reset_tolerance=reset_tolerance,
+                              device=device, **task)

@@ -77,7 +77,7 @@ def main(cfg: Config) -> dict:
         stats, short = err.stats, err
     else:
         short = None
-    summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
+    summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5") if stats["successes"] else None}
     if cfg.video and stats["successes"]:  # one generated demo, re-rendered from its states
         episode = read_demos(out / "demo.hdf5", demos=["demo_0"])[0][0]
         summary["video"] = str(write_demo_video(make_env(spec.env, **env_kwargs), episode, out / "demo_0.mp4"))

@@ -76,7 +76,7 @@ def main(cfg: Config) -> dict:
         stats, short = err.stats, err
     else:
         short = None
-    summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5")}
+    summary = {**stats, "sources_file": str(path), "demos_file": str(out / "demo.hdf5") if stats["successes"] else None}
     run.finish(summary)
     if short is not None:
         raise SystemExit(f"recipes/mimicgen.py: {short}")

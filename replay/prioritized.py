@@ -405,17 +405,19 @@ class DemoPrioritizedSampler(Sampler):
             weight = (self._tree[index] / self._tree.min) ** (-beta)
         else:  # a fixed share: round(ρ·B) rows by priority within the demo slots, the rest within the agent slots
             leaves = self._tree.leaves
-            mass_demo = float(leaves[:d].sum())
+            groups = (leaves[:d], leaves[d:n])
+            mass = [float(g.sum()) for g in groups]
             k = int(round(self.demo_share * batch_size))
-            lo = np.r_[np.zeros(k), np.full(batch_size - k, mass_demo)]
-            width = np.r_[np.full(k, mass_demo), np.full(batch_size - k, total - mass_demo)]
+            if mass[0] <= 0 or mass[1] <= 0:  # a group with no priority mass (ε = 0 and zero TD errors) gives none
+                k = 0 if mass[0] <= 0 else batch_size
+            share = (k / batch_size, 1.0 - k / batch_size)  # the draw's group probabilities, as rounded
+            lo = np.r_[np.zeros(k), np.full(batch_size - k, mass[0])]
+            width = np.r_[np.full(k, mass[0]), np.full(batch_size - k, mass[1])]
             index = self._tree.find_prefix(np.minimum(lo + u * width, np.nextafter(lo + width, lo)))
             index[:k], index[k:] = np.minimum(index[:k], d - 1), np.maximum(index[k:], d)  # (the tree's rounding)
-            share = np.r_[np.full(k, self.demo_share), np.full(batch_size - k, 1.0 - self.demo_share)]
-            prob = share * self._tree[index] / width  # P(i) = ρ_g · p_i^α / Σ_{k∈g} p_k^α
-            p_min = min(p for p in (self.demo_share * leaves[:d].min() / mass_demo if self.demo_share > 0 else np.inf,
-                                    (1 - self.demo_share) * leaves[d:n].min() / (total - mass_demo)
-                                    if self.demo_share < 1 else np.inf))
+            prob = np.r_[np.full(k, share[0]), np.full(batch_size - k, share[1])] * self._tree[index] / width
+            # P(i) = ρ_g · p_i^α / Σ_{k∈g} p_k^α; its minimum over the slots that can be drawn (positive p)
+            p_min = min(sh * g[g > 0].min() / m for sh, g, m in zip(share, groups, mass) if sh > 0 and m > 0)
             weight = (prob / p_min) ** (-beta)  # w_i = (N·P(i))^−β / max_j w_j
         self.steps += 1
         return torch.from_numpy(index), {_WEIGHT_KEY: torch.from_numpy(weight.astype(np.float32))}

@@ -351,10 +351,10 @@ def test_a_missing_kortex_api_names_the_manual_install(monkeypatch):
     assert np.isfinite(list(LIMITS["joint_4.pos"])).all()
 
 
-def _real_kinova(port, **task):
+def _real_kinova(port, min_period=0.0, **task):
     from robozoo.envs import make_env
 
-    safety = gen3_limits(workspace=None, min_period=0.0, watchdog_s=None)  # the fake's FK is a toy; no waiting
+    safety = gen3_limits(workspace=None, min_period=min_period, watchdog_s=None)  # the fake's FK is a toy
     return make_env("real:kinova", ip="127.0.0.1", port=port, password="secret", safety=safety, **task)
 
 
@@ -414,6 +414,20 @@ def test_real_kinova_bad_options_are_named(arm, port):
         make_env("real:ur5")
     with pytest.raises(EnvOptionError, match="n_obstacles"):
         _real_kinova(port, n_obstacles=12)
+
+
+def test_real_kinova_keeps_to_the_rate_limit_and_its_options_rebuild_it(arm, port):
+    """At the Gen3's 20 Hz limit, back-to-back resets and steps wait instead of being refused; env_args rebuilds it."""
+    from robozoo.envs import make_env
+
+    env = _real_kinova(port, min_period=0.05, actions="continuous")
+    env.set_seed(1)
+    env.reset()
+    for _ in range(3):
+        env.step(env.full_action_spec.zero().update({"action": torch_tensor([1.0, 0.0, 0.0])}))
+    assert not env.robot.violations  # nothing refused for coming too soon
+    kwargs = env.env_args()["env_kwargs"]
+    assert make_env("real:kinova", ip="127.0.0.1", port=port, password="secret", **kwargs).options == env.options
 
 
 def torch_tensor(values):

@@ -376,6 +376,14 @@ def test_a_fixed_demo_share_draws_that_many_demo_rows_by_priority_with_its_own_w
     assert np.allclose(counts[2:] / counts[2:].sum(), [0.25, 0.25, 0.5], atol=0.02)
     P = np.array([0.25 * 1 / 4, 0.25 * 3 / 4, 0.75 * 1 / 4, 0.75 * 1 / 4, 0.75 * 2 / 4])  # ρ_g p_i / Σ_g p
     assert np.allclose([weights[i] for i in range(5)], (P / P.min()) ** -1.0, rtol=1e-6)
+    # with ε = 0 a zero TD error leaves a slot undrawable: the weights stay finite, and a group with no mass
+    # gives its rows to the other
+    sampler.update_priority(torch.tensor([2]), torch.tensor([0.0]))
+    index, info = sampler.sample(Storage(range(5)), 8)
+    assert (index != 2).all() and torch.isfinite(info["priority_weight"]).all() and (info["priority_weight"] > 0).all()
+    sampler.update_priority(torch.tensor([3, 4]), torch.tensor([0.0, 0.0]))
+    index, info = sampler.sample(Storage(range(5)), 8)
+    assert (index < 2).all() and torch.isfinite(info["priority_weight"]).all()
     # proportional (None) while no agent row is stored; a share outside [0, 1] is refused
     only_demos = DemoPrioritizedSampler(10, alpha=1.0, eps=0.0, demo_bonus=0.0, n_demo=2, demo_share=0.25)
     only_demos.extend(torch.arange(2))

@@ -416,8 +416,9 @@ def generate(
     log.remove()  # the run is complete: its files replace the log
     if guarantee and len(good) < num_demos:
         raise GenerationShortfall(f"generated {len(good)}/{num_demos} demos in {stats['attempts']} attempts "
-                                  f"(generation rate {stats['generation_rate']:.1%}); kept what succeeded in "
-                                  f"{out / 'demo.hdf5'}: raise max_attempts or check the sources", stats)
+                                  f"(generation rate {stats['generation_rate']:.1%}); "
+                                  + (f"kept what succeeded in {out / 'demo.hdf5'}" if good else "none succeeded")
+                                  + ": raise max_attempts or check the sources", stats)
     return stats
 
 
