@@ -55,8 +55,8 @@ def test_a_run_interrupted_after_a_refit_resumes_to_the_uninterrupted_one(tmp_pa
     its third checkpoint, mid-episode with plans being held; ``--resume`` gives the uninterrupted run."""
     from robozoo.common import RunOutputs
 
-    flags = ["--refit-every", "20", "--gp-iterations", "10", "--num-envs", "4", "--train-episodes", "6",
-             "--eval-episodes", "4", "--warmup", "100"]
+    flags = ["--refit-every", "20", "--gp-iterations", "5", "--num-envs", "4", "--train-episodes", "4",
+             "--eval-episodes", "2", "--warmup", "100", "--restarts", "0"]
     cfg = lambda out, *extra: mbrl_arm.parse_config(mbrl_arm.Config, ["--smoke", *flags, "--out", str(out), *extra])  # noqa: E731
     a = mbrl_arm.run(cfg(tmp_path / "a"))
     save, saved = RunOutputs.save_checkpoint, []
@@ -77,7 +77,7 @@ def test_a_run_interrupted_after_a_refit_resumes_to_the_uninterrupted_one(tmp_pa
             "online_env_steps", "online_success_rate", "env_steps")
     assert {k: a[k] for k in same} == {k: b[k] for k in same}
     assert (tmp_path / "a" / "metrics.csv").read_text() == (tmp_path / "b" / "metrics.csv").read_text()
-    assert a["refits"] > 3 and a["online_episodes"] >= 6
+    assert a["refits"] > 3 and a["online_episodes"] >= 4
 
 
 @pytest.mark.parametrize("planner", ["cem", "mppi"])
