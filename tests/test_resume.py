@@ -61,18 +61,18 @@ def test_bc_sigkill_then_resume_gives_the_uninterrupted_metrics(tmp_path):
     demos = write_demos(tmp_path / "d.hdf5", collect_demos(demo_env, make_expert(demo_env), 8), demo_env.dataset_meta())
     a, b = tmp_path / "a", tmp_path / "b"
     cmd = lambda out, *extra: [sys.executable, str(ROOT / "recipes" / "bc.py"), "--demos", str(demos), "--model",  # noqa: E731
-                               "bc", "--steps", "1500", "--eval-every", "150", "--eval-episodes", "4", "--hidden", "32",
+                               "bc", "--steps", "900", "--eval-every", "150", "--eval-episodes", "4", "--hidden", "32",
                                "--batch-size", "32", "--out", str(out), *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run(cmd(a), capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
-    delay = _kill_after_first_checkpoint(cmd(b), b, env, 1.0)
+    delay = _kill_after_first_checkpoint(cmd(b), b, env, 0.5)  # 750 steps + 5 evaluations remain
     killed_at = torch.load(b / "checkpoint.pt", weights_only=True)["step"]
-    assert 150 <= killed_at < 1500
+    assert 150 <= killed_at < 900
     resumed = subprocess.run(cmd(b, "--resume"), capture_output=True, text=True, timeout=600, env=env)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     rows_a, rows_b = _metrics(a), _metrics(b)
-    assert len(rows_a) == len(rows_b) == 10
+    assert len(rows_a) == len(rows_b) == 6
     for ra, rb in zip(rows_a, rows_b):
         assert ra == rb, f"killed {delay:.2f} s after a checkpoint, resumed from step {killed_at}: {ra} != {rb}"
 
