@@ -102,17 +102,18 @@ def main(argv=None) -> dict:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--backends", nargs="+", default=["local", "multiprocess", "ray"])
+    p.add_argument("--steps", type=int, default=25, help="env steps per worker per batch (the weights sync after each)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     raw = _rate(raw_robosuite_stepper(args.task.split(":", 1)[1]), 1, args.seconds)
     parallel = {w: raw_parallel_rate(args.task.split(":", 1)[1], w, args.seconds) for w in args.workers}
-    out: dict = {"task": args.task, "raw_steps_per_s": round(raw, 1), "cpus": os.cpu_count(),
+    out: dict = {"task": args.task, "raw_steps_per_s": round(raw, 1), "cpus": os.cpu_count(), "steps": args.steps,
                  "raw_parallel_steps_per_s": {w: round(r, 1) for w, r in parallel.items()}, "rates": {}}
     for policy in ("random", "actor"):
         for kind in args.backends:
             for w in ([1] if kind == "local" else args.workers):
                 rate = (local_rate(args.task, policy, args.seconds) if kind == "local"
-                        else collected_rate(kind, args.task, policy, w, args.seconds))
+                        else collected_rate(kind, args.task, policy, w, args.seconds, steps=args.steps))
                 out["rates"][f"{kind}@{w}/{policy}"] = {"steps_per_s": round(rate, 1),
                                                          "of_raw_x_workers": round(rate / (raw * w), 3),
                                                          "of_raw_parallel": round(rate / parallel.get(w, raw * w), 3)}
