@@ -69,10 +69,11 @@ def test_ddpg_smoke_with_demos_and_bc_moves_the_actor_onto_the_demos(tmp_path):
     import csv
 
     out = tmp_path / "ddpg"
-    proc = _run("ddpg.py", "--smoke", "--out", str(out), "--demos", "20", "--lambda-bc", "1")
+    proc = _run("ddpg.py", "--smoke", "--out", str(out), "--demos", "20", "--lambda-bc", "1", "--total-env-steps", "600",
+                "--log-every", "100")  # half the smoke's budget: the BC loss falls ~50x in it (make test's time)
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = _summary(out)
-    assert s["env_steps"] == 1200 and s["demo_transitions"] > 0
+    assert s["env_steps"] == 600 and s["demo_transitions"] > 0
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert {"loss/critic", "loss/actor", "train/bc_loss", "train/q_filter_rate"} <= set(rows[0])
     bc = [float(r["train/bc_loss"]) for r in rows if r.get("train/bc_loss")]

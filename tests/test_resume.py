@@ -24,7 +24,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET = ["--smoke", "--total-env-steps", "300", "--checkpoint-every", "100", "--eval-every", "100",
           "--eval-episodes", "2", "--log-every", "50", "--demos", "10"]
-RECIPES = {"rlpd": ["--hidden", "32"], "adqn": ["--pretrain-steps", "200", "--hidden", "32"], "ddpg": ["--hidden", "32"]}
+RECIPES = {"rlpd": ["--hidden", "32", "--utd-ratio", "2"], "adqn": ["--pretrain-steps", "200", "--hidden", "32"], "ddpg": ["--hidden", "32"]}
 
 
 def _cmd(recipe, out, *extra):
