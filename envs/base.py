@@ -260,9 +260,9 @@ def observation_index(env, obs_keys: str) -> list[int] | None:
     ``"robomimic"`` (robomimic's low-dim keys: each arm's ``eef_pos``, ``eef_quat``, ``gripper_qpos``, and the
     ``object-state``; an env without a named layout reads all), ``"all"``, or comma-separated layout names.
 
-    Why not all: robosuite's proprio-state holds joint velocities and accelerations whose
-    contact spikes (to ~100 rad/s on Square's insertion) an unnormalised LSTM input cannot absorb;
-    robomimic's policies never see them.
+    Why robomimic's by default: its low-dim policies (the ones MimicGen's results are measured with)
+    read these keys; robosuite's whole proprio-state adds joint velocities and accelerations, which
+    spike to ~100 rad/s at contacts (on Square it made no measured difference, docs/RESULTS.md).
     """
     layout = dict(getattr(env, "observation_layout", None) or [])
     if obs_keys == "all" or (obs_keys == "robomimic" and not layout):

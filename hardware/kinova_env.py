@@ -26,9 +26,8 @@ drive the arm through its past (the Trainer and the MBRL loop start new episodes
 
 from __future__ import annotations
 
-from typing import Any
-
 import time
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -77,18 +76,14 @@ class RealKinovaReachEnv(KinovaReachEnv):
         self.configuration.update(q)
         mujoco.mj_collision(self.model, self.data)
 
-    def _wait_for_rate(self) -> None:
-        """Keep to the safety layer's rate limit (a command sooner than ``min_period`` after the last is refused)."""
+    def _command(self, q: np.ndarray) -> None:
+        """Joint angles to the arm, keeping to the safety layer's rate limit (a command sooner than
+        ``min_period`` after the last is refused)."""
         wait = (self.robot.limits.min_period or 0.0) - (time.monotonic() - self._last_command)
         if wait > 0:
             time.sleep(wait)
         self._last_command = time.monotonic()
-
-    def _send(self, q: np.ndarray) -> None:
-        self._wait_for_rate()
         self.robot.send_action({k: float(v) for k, v in zip(_KEYS, q)})
-        self.sent += 1
-        self._mirror(self._measured())
 
     def _drive_to(self, start: np.ndarray) -> None:
         """Bring the arm to ``start`` in steps the safety layer accepts; the twin takes the joints it reaches."""
@@ -97,9 +92,7 @@ class RealKinovaReachEnv(KinovaReachEnv):
             gap = start - q
             if np.abs(gap).max() <= self.reset_tolerance:
                 break
-            self._wait_for_rate()
-            self.robot.send_action({k: float(v) for k, v in
-                                    zip(_KEYS, q + (gap if step is None else np.clip(gap, -0.95 * step, 0.95 * step)))})
+            self._command(q + (gap if step is None else np.clip(gap, -0.95 * step, 0.95 * step)))
             q_now = self._measured()
             if np.abs(q_now - q).max() < 1e-6:
                 raise HardwareError(f"real:kinova: the arm did not move towards the episode's start (the safety layer: "
@@ -137,7 +130,9 @@ class RealKinovaReachEnv(KinovaReachEnv):
         if self.in_collision():
             self.blocked += 1
             return
-        self._send(self.qpos)
+        self._command(self.qpos)
+        self.sent += 1
+        self._mirror(self._measured())
 
     def close(self, *args, **kwargs) -> None:
         if self.robot.is_connected:
