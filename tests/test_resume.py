@@ -155,3 +155,18 @@ def test_env_families_replay_exactly(spec, options):
             obs.append(td["observation"].clone())
         runs.append(torch.stack(obs))
     assert torch.equal(runs[0], runs[1])
+
+
+def test_an_env_that_cannot_be_replayed_is_reset_with_a_warning():
+    """A real robot (replayable = False) must not be driven through its past: the resume starts new episodes."""
+    from robozoo.envs import make_env
+    from robozoo.trainers.action_log import ActionLog, replay_actions
+
+    env = make_env("zoo:reach-2dof")
+    actions = env.action_spec.rand((3,))
+    td, replayed = replay_actions(env, actions, log := ActionLog(), None)
+    assert replayed and len(log) == 3
+    env.replayable = False
+    with pytest.warns(UserWarning, match="cannot be replayed.*starts new episodes"):
+        td, replayed = replay_actions(env, actions, log := ActionLog(), None)
+    assert not replayed and len(log) == 0 and "observation" in td.keys()

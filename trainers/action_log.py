@@ -42,14 +42,20 @@ class ActionLog:
 
 
 def replay_actions(env: EnvBase, actions: torch.Tensor | None, log: ActionLog,
-                   expected_observation: torch.Tensor | None) -> TensorDictBase:
+                   expected_observation: torch.Tensor | None) -> tuple[TensorDictBase, bool]:
     """Reset the (identically seeded) ``env``, step it through ``actions`` (each also appended to ``log``),
-    and return the step's tensordict to act on next, as ``step_and_maybe_reset`` leaves it.
+    and return ``(the step's tensordict to act on next, as step_and_maybe_reset leaves it, True)``.
 
     Where the replay does not end on ``expected_observation`` (the checkpoint's), the env is not
-    deterministic: a warning says so and the run continues from the replayed state.
+    deterministic: a warning says so and the run continues from the replayed state. An env with
+    ``replayable = False`` (a real robot: it must not be driven through its past) is only reset,
+    with a warning, and ``False`` is returned: the resumed run starts new episodes.
     """
     td = env.reset()
+    if not getattr(env, "replayable", True):
+        warnings.warn(f"resume: {getattr(env, 'spec', type(env).__name__)} cannot be replayed (a real robot); the "
+                      "resumed run starts new episodes, so it is not the uninterrupted run", stacklevel=3)
+        return td, False
     for a in ([] if actions is None else actions):
         td.set("action", a)
         _, td = env.step_and_maybe_reset(td)
@@ -60,4 +66,4 @@ def replay_actions(env: EnvBase, actions: torch.Tensor | None, log: ActionLog,
         warnings.warn(f"resume: replaying the env's {len(log)} logged actions ended {diff:.3g} away from the "
                       f"checkpoint's observation, so {type(env).__name__} is not deterministic; the run continues "
                       "from the replayed state and will differ from an uninterrupted one", stacklevel=3)
-    return td
+    return td, True

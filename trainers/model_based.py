@@ -8,7 +8,6 @@ time per action beside success).
 from __future__ import annotations
 
 import time
-import warnings
 from typing import Callable
 
 import torch
@@ -91,12 +90,7 @@ def model_based_online(env: EnvBase, model: DynamicsModel, policy: Callable[[Ten
     if resume is None:
         td = env.reset()
     else:
-        if getattr(env, "replayable", True):
-            td = replay_actions(env, resume["env_actions"], log, resume["observation"])
-        else:
-            warnings.warn(f"resume: {type(env).__name__} cannot be replayed (a real robot); the resumed run starts "
-                          "new episodes, so it is not the uninterrupted run", stacklevel=2)
-            td = env.reset()
+        td, _ = replay_actions(env, resume["env_actions"], log, resume["observation"])
         data, fitted = (TensorDict(resume[k], [len(resume[k]["action"])]) for k in ("data", "fitted"))
         c = dict(resume["counts"])
         model.fit(fitted)

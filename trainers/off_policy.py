@@ -26,7 +26,6 @@ updater steps, so the update-to-data ratio stays ``G`` per transition.
 from __future__ import annotations
 
 import time
-import warnings
 from typing import Callable, Iterator
 
 import torch
@@ -181,12 +180,6 @@ class Trainer:
         self._metrics, self.summary = dict(state.get("pending_metrics", {})), dict(state.get("summary", self.summary))
         self._replay = state if "env_actions" in state else None
 
-    def _replay_env(self, state: dict) -> TensorDictBase:
-        """Reset the (identically seeded) training env and step it through the checkpoint's action log."""
-        td = replay_actions(self.env, state["env_actions"], self._actions, state["observation"])
-        self._ep_ret = None if state["episode_return"] is None else state["episode_return"].clone()
-        return td
-
     def _checkpoint(self) -> None:
         self.run.save_checkpoint(self.state_dict(), self.env_steps)
 
@@ -268,13 +261,12 @@ class Trainer:
         """The local loop's env steps: act (random during warm-up), step, yield the transitions ``[B]``;
         the next action is taken after the consumer's updates, with the updated policy."""
         env, B = self.env, (1 if len(self.env.batch_size) == 0 else self.env.batch_size[0])
-        if self._replay is not None and getattr(env, "replayable", True):
-            td, self._replay = self._replay_env(self._replay), None
+        if self._replay is not None:  # resumed: the env is replayed through the checkpoint's action log
+            state, self._replay = self._replay, None
+            td, replayed = replay_actions(env, state["env_actions"], self._actions, state["observation"])
+            returns = state["episode_return"] if replayed else None  # (not replayed: new episodes)
+            self._ep_ret = None if returns is None else returns.clone()
         else:
-            if self._replay is not None:
-                warnings.warn(f"resume: {getattr(env, 'spec', type(env).__name__)} cannot be replayed (a real robot); "
-                              "the resumed run starts a new episode, so it is not the uninterrupted run", stacklevel=2)
-                self._replay = None
             td, self._ep_ret = env.reset(), torch.zeros(B)
         if self._ep_ret is None:  # a checkpoint written before the first step
             self._ep_ret = torch.zeros(B)
