@@ -17,6 +17,7 @@ Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
 ``adqn_margin_demos`` ``--margin-over demos``: the margin averaged over demo rows (issue 18)
 ``adqn_share50``      ``--demo-share 0.5``: half of every batch from the demos, by priority (issue 18)
 ``adqn_share25``      ``--demo-share 0.25``: a quarter (Ape-X DQfD's demo ratio)
+``adqn_margin10``     ``--lambda-margin 10``: ten times the margin's weight (issue 18)
 ====================  ==============================================================
 
 Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
@@ -30,7 +31,8 @@ VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only
             "adqn_no_priority": ["--no-priority"], "adqn_1step": ["--n-step", "0"],
             "adqn_margin_demos": ["--margin-over", "demos"],
             # a fixed demo share of every batch (issue 18): RLPD's symmetric split, Ape-X DQfD's 25 %
-            "adqn_share50": ["--demo-share", "0.5"], "adqn_share25": ["--demo-share", "0.25"]}
+            "adqn_share50": ["--demo-share", "0.5"], "adqn_share25": ["--demo-share", "0.25"],
+            "adqn_margin10": ["--lambda-margin", "10"]}
 TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
 
 if __name__ == "__main__":
