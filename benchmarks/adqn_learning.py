@@ -7,18 +7,20 @@ subprocess per run, resumable; arguments after ``--`` go to every run).
 
 Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
 
-====================  ==============================================================
-``adqn``              the recipe's defaults (pre-training, demos kept, prioritised, 10-step returns)
-``dqn``               ``--demos 0``: double DQN from scratch
-``ann``               ``--bc``: behaviour cloning on the demos
-``pretrain_only``     ``--no-keep-demos``: pre-trained, demos dropped online
-``adqn_no_priority``  ``--no-priority``: uniform replay
-``adqn_1step``        ``--n-step 0``: one-step TD only (no DQfD n-step term)
-``adqn_margin_demos`` ``--margin-over demos``: the margin averaged over demo rows (issue 18)
-``adqn_share50``      ``--demo-share 0.5``: half of every batch from the demos, by priority (issue 18)
-``adqn_share25``      ``--demo-share 0.25``: a quarter (Ape-X DQfD's demo ratio)
-``adqn_margin10``     ``--lambda-margin 10``: ten times the margin's weight (issue 18)
-====================  ==============================================================
+======================  ============================================================
+``adqn``                the recipe's defaults (pre-training, demos kept, prioritised, 10-step returns)
+``dqn``                 ``--demos 0``: double DQN from scratch
+``ann``                 ``--bc``: behaviour cloning on the demos
+``pretrain_only``       ``--no-keep-demos``: pre-trained, demos dropped online
+``adqn_no_priority``    ``--no-priority``: uniform replay
+``adqn_1step``          ``--n-step 0``: one-step TD only (no DQfD n-step term)
+``adqn_margin_demos``   ``--margin-over demos``: the margin averaged over demo rows (issue 18)
+``adqn_share50``        ``--demo-share 0.5``: half of every batch from the demos, by priority (issue 18)
+``adqn_share25``        ``--demo-share 0.25``: a quarter (Ape-X DQfD's demo ratio)
+``adqn_margin10``       ``--lambda-margin 10``: ten times the margin's weight (issue 18)
+``adqn_margin30``       ``--lambda-margin 30``
+``adqn_margin10_demos`` ``--lambda-margin 10 --margin-over demos``: both margin changes at once
+======================  ============================================================
 
 Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
 """
@@ -32,7 +34,8 @@ VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only
             "adqn_margin_demos": ["--margin-over", "demos"],
             # a fixed demo share of every batch (issue 18): RLPD's symmetric split, Ape-X DQfD's 25 %
             "adqn_share50": ["--demo-share", "0.5"], "adqn_share25": ["--demo-share", "0.25"],
-            "adqn_margin10": ["--lambda-margin", "10"]}
+            "adqn_margin10": ["--lambda-margin", "10"], "adqn_margin30": ["--lambda-margin", "30"],
+            "adqn_margin10_demos": ["--lambda-margin", "10", "--margin-over", "demos"]}
 TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
 
 if __name__ == "__main__":

@@ -194,6 +194,30 @@ class SumMinTree:
         self._sum[:] = 0.0
         self._min[:] = np.inf
 
+    def range_query(self, start: int, stop: int) -> tuple[float, float]:
+        """``(Σ v_k, smallest positive v_k)`` over the leaves ``[start, stop)``, in ``O(log N)``.
+
+        The usual bottom-up segment-tree walk: at each level take the boundary node that is
+        a right child on the left end (or a left child on the right end), then go up.
+
+        >>> tree = SumMinTree(5)
+        >>> tree.set(np.array([0, 2, 3]), np.array([1.0, 0.5, 2.0]))
+        >>> tree.range_query(1, 4), tree.range_query(4, 5)
+        ((2.5, 0.5), (0.0, inf))
+        """
+        if not 0 <= start <= stop <= self.capacity:
+            raise IndexError(f"SumMinTree.range_query: [{start}, {stop}) is not inside [0, {self.capacity})")
+        total, smallest = 0.0, np.inf
+        lo, hi = int(start) + self.n_leaves, int(stop) + self.n_leaves
+        while lo < hi:
+            if lo & 1:
+                total, smallest, lo = total + self._sum[lo], min(smallest, self._min[lo]), lo + 1
+            if hi & 1:
+                hi -= 1
+                total, smallest = total + self._sum[hi], min(smallest, self._min[hi])
+            lo, hi = lo >> 1, hi >> 1
+        return float(total), float(smallest)
+
     def find_prefix(self, mass: np.ndarray) -> np.ndarray:
         """For each ``m`` in ``[0, total)``, the leaf ``i`` with ``Σ_{k<i} v_k <= m < Σ_{k<=i} v_k``.
 
@@ -404,9 +428,8 @@ class DemoPrioritizedSampler(Sampler):
             # w_i = (N·P(i))^−β / max_j w_j = (p_i^α / min_j p_j^α)^−β: N and Σ cancel (Schaul et al., Sec. 3.4)
             weight = (self._tree[index] / self._tree.min) ** (-beta)
         else:  # a fixed share: round(ρ·B) rows by priority within the demo slots, the rest within the agent slots
-            leaves = self._tree.leaves
-            groups = (leaves[:d], leaves[d:n])
-            mass = [float(g.sum()) for g in groups]
+            (mass_d, min_d), (mass_a, min_a) = self._tree.range_query(0, d), self._tree.range_query(d, n)
+            mass, smallest = (mass_d, mass_a), (min_d, min_a)  # per group: Σ p^α and the smallest positive p^α
             k = int(round(self.demo_share * batch_size))
             if mass[0] <= 0 or mass[1] <= 0:  # a group with no priority mass (ε = 0 and zero TD errors) gives none
                 k = 0 if mass[0] <= 0 else batch_size
@@ -417,7 +440,7 @@ class DemoPrioritizedSampler(Sampler):
             index[:k], index[k:] = np.minimum(index[:k], d - 1), np.maximum(index[k:], d)  # (the tree's rounding)
             prob = np.r_[np.full(k, share[0]), np.full(batch_size - k, share[1])] * self._tree[index] / width
             # P(i) = ρ_g · p_i^α / Σ_{k∈g} p_k^α; its minimum over the slots that can be drawn (positive p)
-            p_min = min(sh * g[g > 0].min() / m for sh, g, m in zip(share, groups, mass) if sh > 0 and m > 0)
+            p_min = min(sh * p / m for sh, p, m in zip(share, smallest, mass) if sh > 0 and m > 0)
             weight = (prob / p_min) ** (-beta)  # w_i = (N·P(i))^−β / max_j w_j
         self.steps += 1
         return torch.from_numpy(index), {_WEIGHT_KEY: torch.from_numpy(weight.astype(np.float32))}

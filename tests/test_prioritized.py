@@ -62,6 +62,13 @@ def test_tree_sums_and_minima_equal_numpy_after_random_updates(capacity):
     rebuilt.rebuild(leaves)
     np.testing.assert_allclose(rebuilt._sum, s, rtol=1e-12)
     np.testing.assert_array_equal(rebuilt._min, m)
+    for start, stop in [(0, capacity), (0, 0), *(sorted(rng.integers(0, capacity + 1, 2)) for _ in range(30))]:
+        part = leaves[start:stop]
+        total, smallest = tree.range_query(start, stop)
+        assert total == pytest.approx(part.sum(), rel=1e-12, abs=1e-12)
+        assert smallest == (part[part > 0].min() if (part > 0).any() else np.inf)
+    with pytest.raises(IndexError, match="range_query"):
+        tree.range_query(0, capacity + 1)
 
 
 def test_prefix_search_matches_searchsorted_and_skips_empty_leaves():
