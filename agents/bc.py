@@ -73,13 +73,13 @@ class _ObsSelect(nn.Module):
 
     def __init__(self, obs_dim: int, obs_index: Sequence[int] | None):
         super().__init__()
-        index = torch.arange(obs_dim) if obs_index is None else torch.as_tensor(list(obs_index), dtype=torch.long)
-        if index.numel() == 0 or int(index.min()) < 0 or int(index.max()) >= obs_dim:
+        self.all = obs_index is None
+        index = torch.as_tensor([] if self.all else list(obs_index), dtype=torch.long)  # (empty: every entry is read)
+        if not self.all and (index.numel() == 0 or int(index.min()) < 0 or int(index.max()) >= obs_dim):
             raise ValueError(f"obs_index must pick at least one of the {obs_dim} observation entries, got "
                              f"{index.tolist()}")
         self.register_buffer("obs_index", index, persistent=False)
-        self.all = obs_index is None
-        self.in_dim = index.numel()
+        self.in_dim = obs_dim if self.all else index.numel()
 
     def forward(self, obs: Tensor) -> Tensor:
         return obs if self.all else obs[..., self.obs_index]

@@ -26,7 +26,7 @@ import numpy as np
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..mimicgen.poses import ControllerFrame, _rotvec_to_matrix
+from ..mimicgen.poses import ControllerFrame, rotvec_to_matrix
 from .two_arm import _across, _rz, _wrap, approach, arm_actions
 
 __all__ = ["TwoArmTransportExpert"]
@@ -147,7 +147,7 @@ class TwoArmTransportExpert(TensorDictModuleBase):
             u[2] = 0.0
             u /= max(np.linalg.norm(u), 1e-9)
             # the hand pitched towards arm 0 (its wrist back, within reach), both while waiting and going in
-            R = _rotvec_to_matrix(self.pitch * np.cross(u, [0.0, 0.0, 1.0])) @ _across(u, eef)
+            R = rotvec_to_matrix(self.pitch * np.cross(u, [0.0, 0.0, 1.0])) @ _across(u, eef)
             there = sig[PAYLOAD_GRASP0] and np.linalg.norm(eef0[:3, 3] - self.handover) < 0.05 and \
                 abs(_wrap(np.arctan2(-1.0, 0.0) - np.arctan2(u[1], u[0]))) < 0.2
             if not there:

@@ -33,6 +33,8 @@ __all__ = [
     "interpolate_poses",
     "pose_distance",
     "pose_inv",
+    "rotvec_to_matrix",
+    "matrix_to_rotvec",
 ]
 
 
@@ -71,11 +73,13 @@ class ControllerFrame:
         return cls(tuple(map(tuple, d["base_rotation"])), float(d["pos_scale"]), float(d["rot_scale"]))
 
 
-def _rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
+def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``[..., 3]`` (axis × angle, rad) to rotation matrices ``[..., 3, 3]`` (the exponential map)."""
     return Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix().reshape(*v.shape[:-1], 3, 3)
 
 
-def _matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``[..., 3, 3]`` to rotation vectors ``[..., 3]`` (the inverse of :func:`rotvec_to_matrix`)."""
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*R.shape[:-2], 3)
 
 
@@ -101,7 +105,7 @@ def target_from_action(eef_pose: np.ndarray, delta: np.ndarray, frame: Controlle
     target = np.array(eef, copy=True)
     target[..., :3, 3] = eef[..., :3, 3] + (a[..., :3] * frame.pos_scale) @ R_b.T  # p + R_b (s a_pos)
     w = (a[..., 3:6] * frame.rot_scale) @ R_b.T  # the rotation vector in the world frame
-    target[..., :3, :3] = _rotvec_to_matrix(w) @ eef[..., :3, :3]  # exp([R_b s a_rot]x) R
+    target[..., :3, :3] = rotvec_to_matrix(w) @ eef[..., :3, :3]  # exp([R_b s a_rot]x) R
     return target
 
 
@@ -113,7 +117,7 @@ def action_from_target(eef_pose: np.ndarray, target: np.ndarray, frame: Controll
     eef, tgt = np.asarray(eef_pose, dtype=np.float64), np.asarray(target, dtype=np.float64)
     R_b = frame.R
     a_pos = ((tgt[..., :3, 3] - eef[..., :3, 3]) @ R_b) / frame.pos_scale  # row-vector form of R_b^T d
-    w = _matrix_to_rotvec(tgt[..., :3, :3] @ np.swapaxes(eef[..., :3, :3], -1, -2))
+    w = matrix_to_rotvec(tgt[..., :3, :3] @ np.swapaxes(eef[..., :3, :3], -1, -2))
     a_rot = (w @ R_b) / frame.rot_scale
     return np.concatenate([a_pos, a_rot], -1)
 
