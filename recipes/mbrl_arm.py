@@ -1,7 +1,7 @@
 """MBRL for arm control (the M.Eng. thesis): a learned dynamics model + CMA-ES action search, optionally
 distilled into an actor network (MBRL+AN), compared with analytic IK.
 
-    python recipes/mbrl_arm.py [--task zoo:reach-2dof|twin:braccio] [--camera sim|none] [--model gp|nn|svr|kinematics|ik]
+    python recipes/mbrl_arm.py [--task|--env zoo:reach-2dof|twin:braccio] [--camera sim|none] [--model gp|nn|svr|kinematics|ik]
         [--planner cmaes|cem|mppi] [--distill] [--noise 0.1] [--seed N] [--smoke] [--out DIR]
 
 Random warm-up transitions → fit → plan / act / refit (:func:`robozoo.trainers.model_based_online`)
@@ -35,8 +35,8 @@ from robozoo.trainers import (TimedPolicy, collect_planner_dataset, distill_acto
 class Config(RunConfig):
     """One MBRL run."""
 
-    task: str = "zoo:reach-2dof"
-    """zoo:reach-2dof | -3dof | -4dof | zoo:place-2d | twin:braccio (the Braccio's twin behind its driver) | real:braccio"""
+    task: Annotated[str, tyro.conf.arg(aliases=("--env",))] = "zoo:reach-2dof"
+    """(or --env, the other recipes' name) zoo:reach-2dof | -3dof | -4dof | zoo:place-2d | twin:braccio (the Braccio's twin behind its driver) | real:braccio"""
     camera: str = "sim"
     """twin:braccio: sim (targets detected by its RGB-D camera) or none (true targets: privileged)"""
     model: Literal["gp", "nn", "svr", "kinematics", "ik"] = "gp"

@@ -88,6 +88,13 @@ def test_torchrl_planners_run_in_the_loop(tmp_path, planner):
     assert s["planner"] == planner and 0.0 <= s["success_rate"] <= 1.0
 
 
+def test_the_task_flag_is_also_spelled_env_as_in_the_other_recipes():
+    from robozoo.common import parse_config
+
+    assert parse_config(mbrl_arm.Config, ["--env", "twin:braccio", "--camera", "sim"]).task == "twin:braccio"
+    assert parse_config(mbrl_arm.Config, ["--task", "zoo:reach-3dof"]).task == "zoo:reach-3dof"
+
+
 def test_bad_noise_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="noise"):
         mbrl_arm.main(mbrl_arm.Config(out=str(tmp_path), noise=0.5))
