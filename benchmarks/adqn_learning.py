@@ -20,6 +20,8 @@ Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
 ``adqn_margin10``       ``--lambda-margin 10``: ten times the margin's weight (issue 18)
 ``adqn_margin30``       ``--lambda-margin 30``
 ``adqn_margin10_demos`` ``--lambda-margin 10 --margin-over demos``: both margin changes at once
+``adqn_margin30_1step`` ``--lambda-margin 30 --n-step 0``: without the n-step term's off-policy bias
+``adqn_margin30_c2000`` ``--lambda-margin 30 --target-update-period 2000``: a 4x slower target
 ======================  ============================================================
 
 Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
@@ -35,7 +37,9 @@ VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only
             # a fixed demo share of every batch (issue 18): RLPD's symmetric split, Ape-X DQfD's 25 %
             "adqn_share50": ["--demo-share", "0.5"], "adqn_share25": ["--demo-share", "0.25"],
             "adqn_margin10": ["--lambda-margin", "10"], "adqn_margin30": ["--lambda-margin", "30"],
-            "adqn_margin10_demos": ["--lambda-margin", "10", "--margin-over", "demos"]}
+            "adqn_margin10_demos": ["--lambda-margin", "10", "--margin-over", "demos"],
+            "adqn_margin30_1step": ["--lambda-margin", "30", "--n-step", "0"],
+            "adqn_margin30_c2000": ["--lambda-margin", "30", "--target-update-period", "2000"]}
 TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
 
 if __name__ == "__main__":
