@@ -25,6 +25,7 @@ position of a reaching task) are predicted as that constant and not regressed.
 - :class:`ArmKinematicsDynamics`: the ideal one-step model of a zoo arm from its kinematics
   (no fitting), the oracle model the planners are tested with.
 - :class:`JointLimitedDynamics`: a learned model fed the joint step the controller commands.
+- :class:`ForwardKinematicsDynamics`: a joint model and a learned forward kinematics (an arm's structure).
 
 :func:`make_dynamics` builds one by name (``"gp"``, ``"nn"``, ``"svr"``, ``"kinematics"``).
 
@@ -64,7 +65,9 @@ __all__ = [
     "SVRDynamics",
     "ArmKinematicsDynamics",
     "JointLimitedDynamics",
+    "ForwardKinematicsDynamics",
     "make_dynamics",
+    "make_arm_dynamics",
     "DYNAMICS_MODELS",
     "random_transitions",
     "arm_transitions",
@@ -145,22 +148,43 @@ class LearnedDynamics(DynamicsModel):
         if any(not 0 <= i < D for i in dims) or len(set(dims)) != len(dims) or not dims:
             raise ValueError(f"{type(self).__name__}: input_dims must be distinct indices in [0, {D}) "
                              f"(the observation has D={D} dims), got {self.input_dims}")
-        x = torch.cat([obs[:, dims], action], -1).double()
-        y = (next_obs - obs).double()
-        y_std = y.std(0) if len(y) > 1 else torch.zeros(D, dtype=y.dtype)
+        self._dims = dims
+        self.obs_dim = self.action_dim = None  # not fitted until the regression returns
+        self.fit_map(torch.cat([obs[:, dims], action], -1), next_obs - obs)
+        self.obs_dim, self.action_dim = D, A
+        return self
+
+    def fit_map(self, x: Tensor, y: Tensor) -> "LearnedDynamics":
+        """Fit the regressor to a static map ``x [N, I] → y [N, K]`` (what :meth:`fit` does with ``x = [s, a]``,
+        ``y = Δs``; :class:`ForwardKinematicsDynamics` fits joints → end effector with it): standardises both,
+        drops constant outputs (predicted as that constant) and calls the model's ``_fit``. Returns ``self``."""
+        x, y = x.double(), y.double()
+        y_std = y.std(0) if len(y) > 1 else torch.zeros(y.shape[-1], dtype=y.dtype)
         learned = y_std > 1e-8 * (1.0 + y.abs().amax(0))  # constant residuals are not regressed
         x_std = x.std(0) if len(x) > 1 else torch.ones(x.shape[-1], dtype=x.dtype)
         self.x_mean, self.x_std = x.mean(0).float(), torch.where(x_std > 1e-12, x_std, 1.0).float()
         self.y_mean, self.y_std = y.mean(0).float(), torch.where(learned, y_std, 1.0).float()
         self.learned_dims = learned
-        self._dims = dims
         xn = ((x - self.x_mean.double()) / self.x_std.double()).float()
         yn = ((y - self.y_mean.double()) / self.y_std.double()).float()[:, learned]
-        self.obs_dim = self.action_dim = None  # not fitted until _fit returns
         if learned.any():
             self._fit(xn, yn)
-        self.obs_dim, self.action_dim = D, A
         return self
+
+    def predict_map(self, x: Tensor, *, with_std: bool = True) -> tuple[Tensor, Tensor | None]:
+        """The fitted map's mean ``y [M, K]`` and std (or ``None``) at ``x [M, I]`` (see :meth:`fit_map`)."""
+        x = (x.float() - self.x_mean) / self.x_std
+        y = self.y_mean.expand(len(x), -1).clone()
+        std = torch.zeros_like(y) if with_std else None
+        if self.learned_dims.any():
+            with torch.no_grad():
+                mean_n, std_n = self._predict(x, with_std)
+            y[:, self.learned_dims] += mean_n * self.y_std[self.learned_dims]
+            if std is not None and std_n is None:
+                std = None
+            elif std is not None:
+                std[:, self.learned_dims] = std_n * self.y_std[self.learned_dims]
+        return y, std
 
     def predict(self, obs: Tensor, action: Tensor, *, with_std: bool = True) -> tuple[Tensor, Tensor | None]:
         """Mean next observation ``[..., D]`` and its std ``[..., D]`` (or ``None``).
@@ -180,18 +204,8 @@ class LearnedDynamics(DynamicsModel):
                              f"same leading dims (the fitted sizes), got obs {list(obs.shape)} and action {list(action.shape)}")
         lead = obs.shape[:-1]
         s = obs.reshape(-1, self.obs_dim).float()
-        x = torch.cat([s[:, self._dims], action.reshape(-1, self.action_dim).float()], -1)
-        x = (x - self.x_mean) / self.x_std
-        delta = self.y_mean.expand(len(s), -1).clone()
-        std = torch.zeros_like(delta) if with_std else None
-        if self.learned_dims.any():
-            with torch.no_grad():
-                mean_n, std_n = self._predict(x, with_std)
-            delta[:, self.learned_dims] += mean_n * self.y_std[self.learned_dims]
-            if std is not None and std_n is None:
-                std = None
-            elif std is not None:
-                std[:, self.learned_dims] = std_n * self.y_std[self.learned_dims]
+        delta, std = self.predict_map(torch.cat([s[:, self._dims], action.reshape(-1, self.action_dim).float()], -1),
+                                      with_std=with_std)
         mean = (s + delta).reshape(*lead, self.obs_dim).to(obs.dtype)
         return mean, None if std is None else std.reshape(*lead, self.obs_dim).to(obs.dtype)
 
@@ -643,6 +657,88 @@ class JointLimitedDynamics(DynamicsModel):
         return self.model.predict(obs, self.effective_action(obs, action), with_std=with_std)
 
 
+class ForwardKinematicsDynamics(DynamicsModel):
+    """A learned model with a serial arm's structure: the joints' motion, then a learned forward kinematics.
+
+    ``q' = q + f(q, a)``  (``joints``: a learned model of the joints alone, ``(q, a) → Δq``)
+    ``x' = g(q')``        (``fk``: a static regression of the end effector on the joints)
+    and the observation's other dims (a reaching target) carry over unchanged.
+
+    Why: the flat model (:class:`LearnedDynamics` on ``[q, a] → Δs``) regresses the end effector's
+    step on ``2N`` inputs, although the end effector is a function of the ``N`` joints it arrives at.
+    ``g`` is fitted on every distinct state in the data (each transition gives two), so the
+    same data covers a space of half the dimension. Measured on the 4-DoF arm (870 transitions
+    of the recipe's online phase, one-step error on the 1,310 steps of its 50 test episodes): the
+    flat GP's end-effector error is 7.7 mm mean (6.5 median; 7.7 with 4× the hyperparameter
+    steps), this model's 4.5 mm (3.3) — against a 10 mm success radius (docs/RESULTS.md, "MBRL").
+    Nothing privileged: the kinematic chain is learned; only "the end effector is where the
+    joints put it" is assumed, which the flat model's ``input_dims`` (joints only) assumes too.
+
+    ``predict``'s std: the joints' std for ``q'``, and ``g``'s at the predicted ``q'`` for ``x'``
+    (the joints' uncertainty is not propagated through ``g``).
+
+    Args:
+        joints: the joint model (fitted on the observation's first ``dof`` dims alone).
+        fk: the end-effector regressor (fitted with :meth:`LearnedDynamics.fit_map`).
+        dof: ``N``, the joints are the observation's first ``N`` dims.
+        eef_dims: the observation dims that ``fk`` predicts (default: the three after the joints).
+
+    >>> from robozoo.envs.zoo_arm import ARMS
+    >>> data = arm_transitions(ARMS["reach-2dof"], 200, seed=0)
+    >>> m = ForwardKinematicsDynamics(make_dynamics("gp", iterations=30), make_dynamics("gp", iterations=30), dof=2)
+    >>> mean, std = m.fit(data).predict(data["observation"][:4], data["action"][:4])
+    >>> bool((mean - data["next", "observation"][:4]).abs().max() < 0.02), list(std.shape)
+    (True, [4, 8])
+    """
+
+    def __init__(self, joints: LearnedDynamics, fk: LearnedDynamics, *, dof: int,
+                 eef_dims: Sequence[int] | None = None) -> None:
+        super().__init__()
+        self.joints, self.fk, self.dof = joints, fk, int(dof)
+        self.eef_dims = list(range(self.dof, self.dof + 3)) if eef_dims is None else [int(i) for i in eef_dims]
+        self.name, self.input_dims = joints.name, list(range(self.dof))
+        if set(self.eef_dims) & set(self.input_dims) or len(set(self.eef_dims)) != len(self.eef_dims):
+            raise ValueError(f"ForwardKinematicsDynamics: eef_dims must be distinct and not among the joints "
+                             f"[0, {self.dof}), got {self.eef_dims}")
+
+    def fit(self, transitions: TensorDictBase) -> "ForwardKinematicsDynamics":
+        obs, action, next_obs = _read_transitions(transitions, type(self).__name__)
+        n, D = self.dof, obs.shape[-1]
+        if max(self.eef_dims) >= D or n >= D:
+            raise ValueError(f"ForwardKinematicsDynamics: dof={n} joints and eef_dims {self.eef_dims} do not fit an "
+                             f"observation of D={D} dims")
+        rest = [i for i in range(D) if i >= n and i not in self.eef_dims]
+        if rest and not torch.equal(obs[:, rest], next_obs[:, rest]):
+            raise ValueError(f"ForwardKinematicsDynamics: observation dims {rest} (neither joints nor eef_dims) change "
+                             "within a transition; this model carries them over unchanged, so it cannot predict them: "
+                             "use the flat model (make_dynamics(name)) or name them in eef_dims")
+        self.obs_dim = None
+        self.joints.fit(TensorDict({"observation": obs[:, :n], "action": action,
+                                    ("next", "observation"): next_obs[:, :n]}, [len(obs)]))
+        states = torch.unique(torch.cat([obs, next_obs])[:, self.input_dims + self.eef_dims], dim=0)  # each state once
+        self.fk.fit_map(states[:, :n], states[:, n:])
+        self._rest = rest
+        self.obs_dim, self.action_dim = D, action.shape[-1]
+        return self
+
+    def predict(self, obs: Tensor, action: Tensor, *, with_std: bool = True) -> tuple[Tensor, Tensor | None]:
+        if not self.fitted:
+            raise RuntimeError("ForwardKinematicsDynamics.predict called before fit: call model.fit(transitions) first")
+        n = self.dof
+        if obs.shape[-1:] != (self.obs_dim,) or action.shape[-1:] != (self.action_dim,) or obs.shape[:-1] != action.shape[:-1]:
+            raise ValueError(f"ForwardKinematicsDynamics.predict: expected obs [..., {self.obs_dim}] and action "
+                             f"[..., {self.action_dim}] with the same leading dims, got {list(obs.shape)} and {list(action.shape)}")
+        q, q_std = self.joints.predict(obs[..., :n], action, with_std=with_std)
+        x, x_std = self.fk.predict_map(q.reshape(-1, n), with_std=with_std)
+        mean = obs.clone()
+        mean[..., :n], mean[..., self.eef_dims] = q, x.reshape(*obs.shape[:-1], -1).to(obs.dtype)
+        if q_std is None or x_std is None:
+            return mean, None
+        std = torch.zeros_like(obs)
+        std[..., :n], std[..., self.eef_dims] = q_std, x_std.reshape(*obs.shape[:-1], -1).to(obs.dtype)
+        return mean, std
+
+
 #: name -> class, for :func:`make_dynamics`
 DYNAMICS_MODELS: dict[str, type[DynamicsModel]] = {
     "gp": GPDynamics,
@@ -669,6 +765,30 @@ def make_dynamics(name: str, **kwargs) -> DynamicsModel:
     if name not in DYNAMICS_MODELS:
         raise KeyError(f"unknown dynamics model {name!r}: choose one of {list(DYNAMICS_MODELS)}")
     return DYNAMICS_MODELS[name](**kwargs)
+
+
+def make_arm_dynamics(name: str, arm: ArmKinematics, max_delta: float, *, learned_fk: bool = True,
+                      joint_limits: bool = True, **kwargs) -> DynamicsModel:
+    """The model a zoo arm's MBRL plans with (``recipes/mbrl_arm.py``): ``name``'s regressor on the joints and the action.
+
+    Args:
+        name: ``"gp"``, ``"nn"``, ``"svr"``, or ``"kinematics"`` (the ideal model; the other options are ignored).
+        arm, max_delta: the arm's kinematics (its joint count and limits) and joint step.
+        learned_fk: :class:`ForwardKinematicsDynamics` (a joint model and a learned forward kinematics, two
+            regressors of ``name``); ``False``: the thesis' flat ``[q, a] → Δs`` regressor.
+        joint_limits: wrap it in :class:`JointLimitedDynamics` (the known joint range).
+        **kwargs: each regressor's constructor arguments.
+
+    >>> from robozoo.envs.zoo_arm import ARMS
+    >>> m = make_arm_dynamics("svr", ARMS["reach-2dof"], 0.15)
+    >>> type(m).__name__, type(m.model).__name__, m.name, m.input_dims
+    ('JointLimitedDynamics', 'ForwardKinematicsDynamics', 'svr', [0, 1])
+    """
+    if name == "kinematics":
+        return make_dynamics("kinematics", arm=arm, max_delta=max_delta)
+    model = (ForwardKinematicsDynamics(make_dynamics(name, **kwargs), make_dynamics(name, **kwargs), dof=arm.dof)
+             if learned_fk else make_dynamics(name, input_dims=range(arm.dof), **kwargs))
+    return JointLimitedDynamics(model, arm.low, arm.high, max_delta) if joint_limits else model
 
 
 # -- data ------------------------------------------------------------------------------------------

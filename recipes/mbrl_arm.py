@@ -23,7 +23,7 @@ import tyro
 from torchrl.envs import InitTracker, TransformedEnv
 
 from robozoo.agents import ArmSearch, DynamicsModelEnv, make_arm_planner
-from robozoo.agents.dynamics import JointLimitedDynamics, make_dynamics, random_transitions
+from robozoo.agents.dynamics import make_arm_dynamics, random_transitions
 from robozoo.collectors import evaluate, make_ik_baseline
 from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
 from robozoo.envs import make_env
@@ -53,6 +53,8 @@ class Config(RunConfig):
     """online plan/act/append/refit episodes"""
     refit_every: int = 200
     """transitions between refits during the online phase"""
+    learned_fk: bool = True
+    """joint model + learned forward kinematics (ForwardKinematicsDynamics); --no-learned-fk: the thesis' flat model"""
     joint_limits: bool = True
     """feed the model the joint step the controller commands at the joint limits (JointLimitedDynamics)"""
     final_refit: bool = True
@@ -88,12 +90,10 @@ def env_options(cfg: Config) -> dict:
 
 
 def make_model(cfg: Config, env):
-    """The dynamics model on the joints and the action (with ``joint_limits``: :class:`JointLimitedDynamics`)."""
-    if cfg.model == "kinematics":  # the ideal model
-        return make_dynamics("kinematics", arm=env.arm, max_delta=env.max_delta)
+    """The dynamics model on the joints and the action (:func:`robozoo.agents.dynamics.make_arm_dynamics`)."""
     options = {"gp": {"iterations": cfg.gp_iterations, "seed": cfg.seed}, "svr": {}}.get(cfg.model, {"seed": cfg.seed})
-    model = make_dynamics(cfg.model, input_dims=range(env.arm.dof), **options)
-    return JointLimitedDynamics(model, env.arm.low, env.arm.high, env.max_delta) if cfg.joint_limits else model
+    return make_arm_dynamics(cfg.model, env.arm, env.max_delta, learned_fk=cfg.learned_fk,
+                             joint_limits=cfg.joint_limits, **options)
 
 
 def run(cfg: Config) -> dict:

@@ -205,3 +205,34 @@ def test_joint_limited_model_learns_the_stop_at_a_limit():
     assert moved["wrapped"].max() < 2e-3, moved["wrapped"].max()  # rad; a free step is 0.15
     assert moved["raw"].mean() > 3 * moved["wrapped"].mean()
     assert wrapped.name == "gp" and wrapped.fitted
+
+
+def test_learned_forward_kinematics_beats_the_flat_gp_on_the_same_data():
+    """On the 4-DoF arm the flat GP regresses the end effector's step on 8 inputs; the learned-FK model's end
+    effector is a 4-input map of the joints it arrives at, fitted on every state: several times more accurate."""
+    from robozoo.agents.dynamics import ForwardKinematicsDynamics, make_arm_dynamics
+
+    arm = ARMS["reach-4dof"]
+    train, test = arm_transitions(arm, 200, seed=0), arm_transitions(arm, 300, seed=1)
+    err = {}
+    for learned_fk in (False, True):
+        m = make_arm_dynamics("gp", arm, 0.15, learned_fk=learned_fk, iterations=50).fit(train)
+        mean, std = m.predict(test["observation"], test["action"])
+        err[learned_fk] = (mean[:, 4:7] - test["next", "observation"][:, 4:7]).norm(dim=-1).mean()
+        assert torch.equal(mean[:, 7:], test["observation"][:, 7:])  # the target carries over
+        assert std.shape == mean.shape and (std[:, :7] > 0).all()
+    assert isinstance(m.model, ForwardKinematicsDynamics)
+    assert err[True] < 0.5 * err[False], err  # measured: 2.4 mm vs 11.0 mm
+
+
+def test_learned_forward_kinematics_refuses_dims_it_cannot_predict():
+    from robozoo.agents.dynamics import ForwardKinematicsDynamics
+
+    with pytest.raises(ValueError, match="eef_dims must be distinct and not among the joints"):
+        ForwardKinematicsDynamics(make_dynamics("svr"), make_dynamics("svr"), dof=2, eef_dims=[1, 2, 3])
+    moving_target = TRAIN.clone()
+    moving_target["next", "observation"][:, -1] += 0.01
+    with pytest.raises(ValueError, match=r"observation dims \[5, 6, 7\] .* change within a transition"):
+        ForwardKinematicsDynamics(make_dynamics("svr"), make_dynamics("svr"), dof=N).fit(moving_target)
+    with pytest.raises(RuntimeError, match="called before fit"):
+        ForwardKinematicsDynamics(make_dynamics("svr"), make_dynamics("svr"), dof=N).predict(TEST["observation"], TEST["action"])
