@@ -126,7 +126,7 @@ def run(cfg: Config) -> dict:
     res = evaluate(eval_env, policy, cfg.eval_episodes)
     result.update(getattr(eval_env.base_env, "hardware_report", dict)())  # the Braccio: detection errors, refusals
     result.update(success_rate=res["success_rate"], return_mean=res["return_mean"], length_mean=res["length_mean"],
-                  plan_ms_per_action=policy.ms_per_action,
+                  plan_ms_per_action=policy.ms_per_action, plan_cpu_ms_per_action=policy.cpu_ms_per_action,
                   env_steps=(0 if cfg.model in ("ik", "kinematics") else cfg.warmup) + result.get("online_env_steps", 0))
     if cfg.distill:
         t0 = time.perf_counter()

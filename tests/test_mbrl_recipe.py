@@ -21,7 +21,7 @@ def test_smoke_gp_mbrl_reaches_targets_on_the_2dof_arm(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     # a uniform random policy reaches 1-2 % of these targets within 50 steps; the GP + CMA-ES loop nearly all
     assert s["model"] == "gp" and s["transitions"] > 200 and s["success_rate"] >= 0.8, s
-    assert s["plan_ms_per_action"] > 0 and s["fit_s"] > 0
+    assert s["plan_ms_per_action"] > 0 and s["plan_cpu_ms_per_action"] > 0 and s["fit_s"] > 0
     assert {"return_mean", "env_steps", "wall_s", "config"} <= set(s) and s["env_steps"] >= 200
 
 

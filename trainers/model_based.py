@@ -25,22 +25,29 @@ MODEL_KEYS = ("observation", "action", ("next", "observation"))
 
 
 class TimedPolicy:
-    """A policy wrapper that counts actions (rows of each batch) and the seconds spent choosing them."""
+    """A policy wrapper that counts actions (rows of each batch) and the seconds spent choosing them: wall-clock
+    (``ms_per_action``) and this process's CPU time (``cpu_ms_per_action``: what an idle core's wall time would be
+    for single-threaded planning, so it holds when other jobs share the machine)."""
 
     def __init__(self, policy: Callable[[TensorDictBase], TensorDictBase]) -> None:
-        self.policy, self.seconds, self.actions = policy, 0.0, 0
+        self.policy, self.seconds, self.cpu_seconds, self.actions = policy, 0.0, 0.0, 0
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with torch.no_grad():
             out = self.policy(td)
         self.seconds += time.perf_counter() - t0
+        self.cpu_seconds += time.process_time() - c0
         self.actions += td.batch_size.numel()
         return out
 
     @property
     def ms_per_action(self) -> float:
         return 1000 * self.seconds / max(self.actions, 1)
+
+    @property
+    def cpu_ms_per_action(self) -> float:
+        return 1000 * self.cpu_seconds / max(self.actions, 1)
 
 
 def model_rows(td: TensorDictBase) -> TensorDictBase:
