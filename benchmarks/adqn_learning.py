@@ -22,6 +22,8 @@ Variants (the ADQN paper's comparisons on the Kinova Gen3 reaching task):
 ``adqn_margin10_demos`` ``--lambda-margin 10 --margin-over demos``: both margin changes at once
 ``adqn_margin30_1step`` ``--lambda-margin 30 --n-step 0``: without the n-step term's off-policy bias
 ``adqn_margin30_c2000`` ``--lambda-margin 30 --target-update-period 2000``: a 4x slower target
+``adqn_margin30_r1``    ``--lambda-margin 30 --reward-scale 1``: Q 10x larger against the 0.8 margin
+``adqn_margin30_r001``  ``--lambda-margin 30 --reward-scale 0.01``: Q 10x smaller against it
 ======================  ============================================================
 
 Writes ``DIR/curves.png``, ``DIR/results.json`` and ``DIR/results.md`` (see ``learning_sweep.py``).
@@ -39,7 +41,10 @@ VARIANTS = {"adqn": [], "dqn": ["--demos", "0"], "ann": ["--bc"], "pretrain_only
             "adqn_margin10": ["--lambda-margin", "10"], "adqn_margin30": ["--lambda-margin", "30"],
             "adqn_margin10_demos": ["--lambda-margin", "10", "--margin-over", "demos"],
             "adqn_margin30_1step": ["--lambda-margin", "30", "--n-step", "0"],
-            "adqn_margin30_c2000": ["--lambda-margin", "30", "--target-update-period", "2000"]}
+            "adqn_margin30_c2000": ["--lambda-margin", "30", "--target-update-period", "2000"],
+            # the reward scale sets Q's size against the margin's 0.8 (issue 18)
+            "adqn_margin30_r1": ["--lambda-margin", "30", "--reward-scale", "1"],
+            "adqn_margin30_r001": ["--lambda-margin", "30", "--reward-scale", "0.01"]}
 TASKS = {"kinova": []}  # the recipe's default task, zoo:kinova-reach (discrete)
 
 if __name__ == "__main__":
