@@ -717,7 +717,6 @@ class ForwardKinematicsDynamics(DynamicsModel):
                                     ("next", "observation"): next_obs[:, :n]}, [len(obs)]))
         states = torch.unique(torch.cat([obs, next_obs])[:, self.input_dims + self.eef_dims], dim=0)  # each state once
         self.fk.fit_map(states[:, :n], states[:, n:])
-        self._rest = rest
         self.obs_dim, self.action_dim = D, action.shape[-1]
         return self
 
