@@ -670,7 +670,7 @@ class ForwardKinematicsDynamics(DynamicsModel):
     same data covers a space of half the dimension. Measured on the 4-DoF arm (870 transitions
     of the recipe's online phase, one-step error on the 1,310 steps of its 50 test episodes): the
     flat GP's end-effector error is 7.7 mm mean (6.5 median; 7.7 with 4× the hyperparameter
-    steps), this model's 4.5 mm (3.3) — against a 10 mm success radius (docs/RESULTS.md, "MBRL").
+    steps), this model's 5.4 mm (3.7; 4.5 with 150 steps) — against a 10 mm success radius (docs/RESULTS.md).
     Nothing privileged: the kinematic chain is learned; only "the end effector is where the
     joints put it" is assumed, which the flat model's ``input_dims`` (joints only) assumes too.
 
