@@ -381,6 +381,11 @@ class CMAESPlanner(MPCPlannerBase):
             times, each from a uniformly random mean with twice the previous population; the best plan over
             all runs is kept. 0: one search.
         restart_below: the predicted reward a held plan must reach to need no restart (the arms: ``-tolerance``).
+        restart_gain: ``g``: restart only rows whose plan is short *and* predicts a closest approach less
+            than ``g`` above the current state's reward — a stall, where another basin may do better. A
+            plan that still makes progress is acted on and the search runs again from where it leads,
+            so far states, which no single held path reaches, cost one search instead of ``1 + restarts``.
+            ``None``: restart every short row (IPOP as such).
         use_rollout: score with ``env.rollout`` even on a :class:`DynamicsModelEnv`.
         seed: seeds the search (``None``: torch's global RNG).
         reward_key, action_key: as for torchrl's planners.
@@ -389,7 +394,8 @@ class CMAESPlanner(MPCPlannerBase):
     def __init__(self, env: EnvBase, planning_horizon: int = 1, optim_steps: int = 15, population: int | None = 32, *,
                  sigma: float = 0.5, tol: float = 1e-3, backend: Literal["torch", "cma"] = "torch", use_rollout: bool = False,
                  escape_steps: int = 0, escape_tol: float = 1e-3, escape_when: Literal["stalled", "always"] = "stalled",
-                 restarts: int = 0, restart_below: float | None = None, seed: int | None = None, reward_key: NestedKey = ("next", "reward"), action_key: NestedKey = "action") -> None:
+                 restarts: int = 0, restart_below: float | None = None, restart_gain: float | None = None,
+                 seed: int | None = None, reward_key: NestedKey = ("next", "reward"), action_key: NestedKey = "action") -> None:
         super().__init__(env=env, action_key=action_key)
         if planning_horizon < 1 or optim_steps < 1:
             raise ValueError(f"CMAESPlanner: planning_horizon and optim_steps must be >= 1, got {planning_horizon}, {optim_steps}")
@@ -405,7 +411,7 @@ class CMAESPlanner(MPCPlannerBase):
         if restarts < 0 or (restarts and restart_below is None):
             raise ValueError(f"CMAESPlanner: restarts must be >= 0 and need restart_below (the reward a plan must reach), "
                              f"got restarts={restarts}, restart_below={restart_below}")
-        self.restarts, self.restart_below = restarts, restart_below
+        self.restarts, self.restart_below, self.restart_gain = restarts, restart_below, restart_gain
         self.restarted = 0  # held searches run again by the IPOP restarts (a diagnostic)
         self.seed = seed
         self.generator = None if seed is None else torch.Generator().manual_seed(seed)
@@ -496,8 +502,13 @@ class CMAESPlanner(MPCPlannerBase):
                                  population=self.population, generations=self.optim_steps, tol=self.tol,
                                  generator=self.generator)
         population = self.population or 32
+        if self.restarts and self.restart_gain is not None:  # the reward now, where --restart-gain measures progress from
+            now = env.reward_fn(obs[idx])[..., 0]
         for _ in range(self.restarts):  # IPOP: again where the plan falls short, from anywhere, with 2x the population
-            short = (-f < self.restart_below).nonzero().squeeze(-1)
+            short = -f < self.restart_below
+            if self.restart_gain is not None:  # ... and only where it stalls (see restart_gain)
+                short &= -f < now + self.restart_gain
+            short = short.nonzero().squeeze(-1)
             if not len(short):
                 break
             population *= 2
@@ -611,6 +622,9 @@ class ArmSearch:
     restarts: int = 2
     """IPOP-CMA-ES restarts of a held search whose plan does not predict reaching the target (2x population each;
     ideal model 95 -> 99.5 %, GP 3-DoF 87 -> 94 %: docs/RESULTS.md, "MBRL")"""
+    restart_gain: float | None = None
+    """restart only where the short plan also gains less than this (metres) on the current distance (a stall);
+    None: wherever it is short"""
 
 
 def make_arm_planner(env: EnvBase, model_env: DynamicsModelEnv, search: ArmSearch = ArmSearch(), *, seed: int = 0):
@@ -631,7 +645,8 @@ def make_arm_planner(env: EnvBase, model_env: DynamicsModelEnv, search: ArmSearc
         planner = CMAESPlanner(model_env, planning_horizon=s.horizon, optim_steps=s.optim_steps, population=s.population,
                                sigma=s.sigma, escape_steps=hold, escape_tol=s.escape_tol,
                                escape_when="always" if hold else "stalled", seed=seed,
-                               restarts=s.restarts, restart_below=-env.tolerance if s.restarts else None)
+                               restarts=s.restarts, restart_below=-env.tolerance if s.restarts else None,
+                               restart_gain=s.restart_gain)
         return (HeldActionPolicy(planner, s.max_hold) if hold and s.max_hold > 1 else planner), planner
     from torchrl.modules.planners import CEMPlanner, MPPIPlanner
 

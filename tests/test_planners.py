@@ -213,3 +213,28 @@ def test_held_action_policy_plans_again_at_closest_approach_and_episode_start():
     assert res["success_rate"] >= 0.85
     with pytest.raises(ValueError, match="max_hold"):
         HeldActionPolicy(planner, max_hold=0)
+
+
+def test_restart_gain_restarts_only_short_plans_that_stall():
+    """IPOP restarts (one round) rerun exactly the rows whose held plan is short of the target,
+    and with ``restart_gain`` only those of them whose plan also gains less than ``g`` on the
+    current reward; the first search is the same either way (same seed), so the counts are exact."""
+    env = make_env("zoo:reach-4dof", num_envs=16)
+    env.set_seed(3)
+    obs = env.reset()["observation"]
+    model_env, R, tol, g = _model_env(env), 6, 1e-4, 0.02  # R = 6 steps: far targets are out of one plan's reach
+
+    def planner(**kw):
+        return CMAESPlanner(model_env, optim_steps=8, population=16, escape_steps=R, escape_tol=tol,
+                            escape_when="always", seed=0, restart_below=-env.tolerance, **kw)
+
+    held = planner(restarts=0).planning(TensorDict({"observation": obs}, [16]))
+    path = model_env.imagine(obs[:, None], held[:, None, None].expand(16, 1, R, held.shape[-1]))[:, 0]
+    best = (path - tol * torch.arange(1, R + 1)).max(-1).values  # the plan's score, as the planner computes it
+    now = model_env.reward_fn(obs)[..., 0]
+    short, stalled = best < -env.tolerance, best < now + g
+    assert 0 < int((short & stalled).sum()) < int(short.sum())  # the seed gives both kinds of short row
+    for kw, expected in (({}, short), ({"restart_gain": g}, short & stalled)):
+        p = planner(restarts=1, **kw)
+        p.planning(TensorDict({"observation": obs}, [16]))
+        assert p.restarted == int(expected.sum())
