@@ -10,7 +10,8 @@ DDPG + demos      ``--demos 50``: every batch is 50/50 demo/agent data (symmetri
 DDPG + BC         ``--demos 50 --lambda-bc 1``: the same batches plus Nair et al.'s
                   Q-filtered behaviour-cloning term on the demo rows
 Nair et al.'s     ``--lambda-bc 10 --her 0.8 --target-range auto --gamma 0.95`` (HER, the clipped
-pieces            target; ``--demo-resets P``: demo-state starts); docs/RESULTS.md, issue 18
+pieces            target; ``--demo-resets P``: demo-state starts); with ``--num-qs 2`` (TD3's
+                  clipped double-Q) 81 % on Kinova at 50k steps: docs/RESULTS.md, issue 18
 ================  =========================================================================
 
 The agent: deterministic tanh actor and critic, Polyak-averaged targets, Gaussian or
