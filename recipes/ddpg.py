@@ -14,9 +14,8 @@ pieces            target; ``--demo-resets P``: demo-state starts); with ``--num-
                   clipped double-Q) 81 % on Kinova at 50k steps: docs/RESULTS.md, issue 18
 ================  =========================================================================
 
-The agent: deterministic tanh actor and critic, Polyak-averaged targets, Gaussian or
-Ornstein–Uhlenbeck exploration, one critic and one actor step per env step.
-``--env-options`` go to the env (on the default env: ``actions=continuous``).
+The agent: deterministic tanh actor and critic, Polyak-averaged targets, Gaussian or Ornstein–Uhlenbeck
+exploration, one critic and one actor step per env step. ``--env-options``: on the default env ``actions=continuous``.
 """
 
 from __future__ import annotations
