@@ -82,8 +82,10 @@ class RealKinovaReachEnv(KinovaReachEnv):
         wait = (self.robot.limits.min_period or 0.0) - (time.monotonic() - self._last_command)
         if wait > 0:
             time.sleep(wait)
-        self._last_command = time.monotonic()
         self.robot.send_action({k: float(v) for k, v in zip(_KEYS, q)})
+        # stamped after the call: the safety layer stamps the command inside it (after reading the arm),
+        # so a stamp taken before would pace the next command early by that read's latency and be refused
+        self._last_command = time.monotonic()
 
     def _drive_to(self, start: np.ndarray) -> None:
         """Bring the arm to ``start`` in steps the safety layer accepts; the twin takes the joints it reaches."""
