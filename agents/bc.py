@@ -192,9 +192,9 @@ class BCPolicy(TensorDictModuleBase):
     in_keys = ["observation"]
     out_keys = ["action"]
 
-    def __init__(self, actor: nn.Module, horizon: int = 10):
+    def __init__(self, actor: nn.Module, horizon: int = 10, *, device: torch.device | str = "cpu"):
         super().__init__()
-        self.actor, self.horizon = actor, horizon
+        self.actor, self.horizon, self.device = actor, horizon, torch.device(device)
         self.reset()
 
     def reset(self) -> None:
@@ -204,7 +204,7 @@ class BCPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get("observation")
         unbatched = obs.dim() == 1
-        x = obs.unsqueeze(0) if unbatched else obs
+        x = (obs.unsqueeze(0) if unbatched else obs).to(self.device)
         B = x.shape[0]
         recurrent = getattr(self.actor, "recurrent", False)
         if recurrent:
@@ -215,12 +215,13 @@ class BCPolicy(TensorDictModuleBase):
             restart = self.t % self.horizon == 0
             is_init = tensordict.get("is_init", None)
             if is_init is not None:
-                restart |= is_init.reshape(B).bool()
+                restart |= is_init.reshape(B).bool().cpu()
             h, c = self.state
-            h[:, restart], c[:, restart], self.t[restart] = 0.0, 0.0, 0
+            rows = restart.to(self.device)
+            h[:, rows], c[:, rows], self.t[restart] = 0.0, 0.0, 0
         with torch.no_grad():
             out, state = self.actor(x, self.state)
         if recurrent:
             self.state, self.t = state, self.t + 1
-        action = GMMHead.mode(out) if isinstance(out, torch.distributions.Distribution) else out
+        action = (GMMHead.mode(out) if isinstance(out, torch.distributions.Distribution) else out).to(obs.device)
         return tensordict.set("action", action.squeeze(0) if unbatched else action)

@@ -11,13 +11,15 @@
 """
 
 from .config import (RunConfig, apply_smoke, config_to_dict, global_rng_state, parse_config, parse_env_options,
-                     seed_everything, set_global_rng_state, to_jsonable)
+                     override_defaults, resolve_device, seed_everything, set_global_rng_state, to_jsonable)
 from .run import NAMESPACES, RunOutputs, atomic_write
 
 __all__ = [
     "RunConfig",
     "parse_config",
     "apply_smoke",
+    "resolve_device",
+    "override_defaults",
     "parse_env_options",
     "config_to_dict",
     "to_jsonable",

@@ -91,6 +91,24 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None) -> T:
     return tyro.cli(cls, args=None if argv is None else list(argv), use_underscores=False)
 
 
+def resolve_device(name: str) -> torch.device:
+    """The training device a recipe's ``--device`` names, or a ValueError naming the fix.
+
+    >>> resolve_device("cpu")
+    device(type='cpu')
+    """
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"--device {name!r} is not a torch device ({err}); pass --device cpu or --device cuda") from err
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {name!r}: torch {torch.__version__} sees no CUDA device on this machine; pass "
+                         "--device cpu (the default), or run where a GPU and a CUDA build of torch are installed")
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device {name!r}: robozoo trains on cpu or cuda; pass --device cpu or --device cuda")
+    return device
+
+
 def apply_smoke(cfg: T, smoke: dict[str, Any]) -> T:
     """``cfg`` with a recipe's ``--smoke`` budget, when ``cfg.smoke`` is set, except where a flag was given.
 
@@ -98,10 +116,24 @@ def apply_smoke(cfg: T, smoke: dict[str, Any]) -> T:
     flag given with its default value cannot be told apart from one left unset, so it is
     overridden too).
     """
-    if not cfg.smoke:
-        return cfg
+    return override_defaults(cfg, smoke) if cfg.smoke else cfg
+
+
+def override_defaults(cfg: T, values: dict[str, Any]) -> T:
+    """``cfg`` with ``values`` in the fields still at their defaults (a preset: flags the user gave win).
+
+    >>> @dataclasses.dataclass(frozen=True)
+    ... class C:
+    ...     lr: float = 1e-4
+    ...     steps: int = 10
+    >>> override_defaults(C(steps=5), {"lr": 1e-3, "steps": 99})
+    C(lr=0.001, steps=5)
+    """
     default = type(cfg)()
-    return dataclasses.replace(cfg, **{k: v for k, v in smoke.items() if getattr(cfg, k) == getattr(default, k)})
+    unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cfg)})
+    if unknown:
+        raise ValueError(f"override_defaults: {type(cfg).__name__} has no fields {unknown}")
+    return dataclasses.replace(cfg, **{k: v for k, v in values.items() if getattr(cfg, k) == getattr(default, k)})
 
 
 def parse_env_options(text: str) -> dict[str, Any]:

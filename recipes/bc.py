@@ -1,71 +1,116 @@
-"""Behaviour cloning on a demo file, as robomimic trains it (BC, BC-RNN, optional GMM head).
+"""Imitation learning on a demo file: robomimic's BC / BC-RNN, chunked regression, Diffusion Policy.
 
-The judge of generated data in MimicGen: BC-RNN (sequences of 10) trained on the demos,
-evaluated every ``--eval-every`` gradient steps in the file's own env; the summary reports
-the last and the best evaluation (the papers report the best checkpoint's).
+The judge of generated data: a policy trained on the demos, evaluated every ``--eval-every`` gradient steps
+in the file's env; the summary has the last and the best evaluation and their count (papers report the best).
 
-    python recipes/bc.py --demos runs/mimicgen/demo.hdf5 [--model bc_rnn|bc] [--gmm-modes 5] [--steps 20000]
+    python recipes/bc.py --demos runs/mimicgen/demo.hdf5 --model chunk|diffusion|bc_rnn|bc [--preset mimicgen]
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
-import time
 from typing import Literal
 
 import torch
-from torchrl.envs import InitTracker, TransformedEnv
 
-from robozoo.agents import BCActor, BCLoss, BCPolicy, BCRNNActor
-from robozoo.collectors import evaluate
-from robozoo.common import (RunConfig, RunOutputs, apply_smoke, global_rng_state, parse_config, seed_everything,
-                            set_global_rng_state)
+from robozoo.common import (RunConfig, RunOutputs, apply_smoke, override_defaults, parse_config, resolve_device,
+                            seed_everything)
 from robozoo.envs import make_env, observation_index
-from robozoo.replay import make_offline_buffer, make_sequence_buffer, read_demos
-from robozoo.trainers import Updater, pretrain
+from robozoo.replay import read_demos
+from robozoo.trainers import Updater
+from robozoo.trainers.imitation import check_demos_fit_env, history_env, make_learner, train_imitation
+from robozoo.trainers.update import cosine_with_warmup
 
 
 @dataclasses.dataclass(frozen=True)
 class Config(RunConfig):
-    """Behaviour cloning (robomimic's BC / BC-RNN) on an HDF5 demo file."""
+    """Imitation learning (BC, BC-RNN, chunked regression, Diffusion Policy) on an HDF5 demo file."""
 
     demos: str = ""
     """the HDF5 demo file (robomimic layout; its env_args say which env to evaluate in)"""
-    model: Literal["bc", "bc_rnn"] = "bc_rnn"
-    """bc: MLP; bc_rnn: LSTM over windows of --seq-len steps (MimicGen's policy)"""
+    model: Literal["bc", "bc_rnn", "chunk", "diffusion"] = "bc_rnn"
+    """bc: MLP; bc_rnn: LSTM over windows (robomimic's BC-RNN); chunk: an MLP predicting --chunk actions from
+    --n-obs frames; diffusion: Diffusion Policy (DDPM training, DDIM acting). Each family's defaults: MODEL_DEFAULTS"""
+    preset: Literal["none", "mimicgen"] = "none"
+    """mimicgen: BC-RNN at MimicGen's low-dim settings (2 x 400 LSTM, GMM 5 modes, lr 1e-3, sequences of 10, batch 100)"""
     gmm_modes: int = 0
-    """0: deterministic tanh head; K: robomimic's K-mode Gaussian-mixture head"""
+    """bc/bc_rnn: 0 for a deterministic tanh head; K for robomimic's K-mode Gaussian-mixture head"""
     obs_keys: str = "robomimic"
-    """the observation entries the policy reads: robomimic (its low-dim keys: each arm's eef_pos,
-    eef_quat, gripper_qpos, and object-state; envs without a named layout read all), all, or
-    comma-separated names of the env's observation_layout"""
+    """the observation entries the policy reads: robomimic (its low-dim keys: each arm's eef_pos, eef_quat,
+    gripper_qpos, and object-state; envs without a named layout read all), all, or names of the env's layout"""
     seq_len: int = 10
-    """BC-RNN window length, and the rollout steps between hidden-state resets (robomimic: 10)"""
+    """bc_rnn: window length, and the rollout steps between hidden-state resets (robomimic: 10)"""
     pad_windows: bool = True
-    """BC-RNN windows start at every step and are padded past an episode's end (robomimic's pad_seq_length);
-    off: only windows that fit inside an episode, so its last steps are ~seq_len times rarer in the loss"""
-    hidden: int = 400
-    """LSTM width (BC-RNN, 2 layers) or MLP width (BC, 2 layers; robomimic: 1024)"""
-    batch_size: int = 100
-    lr: float = 1e-4
-    """Adam learning rate (robomimic: 1e-4)"""
+    """bc_rnn: windows start at every step and are padded past an episode's end (robomimic's pad_seq_length)"""
+    hidden: int | None = None
+    """width of each layer (the LSTM's for bc_rnn); unset: the family's (MODEL_DEFAULTS), as below"""
+    layers: int | None = None
+    """layers (LSTM layers for bc_rnn, MLP layers otherwise)"""
+    n_obs: int = 2
+    """chunk/diffusion: frames of observation history read (Diffusion Policy: 2)"""
+    chunk: int = 16
+    """chunk/diffusion: H, actions predicted per call (Diffusion Policy: 16)"""
+    execute: int = 8
+    """chunk/diffusion: actions run per prediction (receding horizon; Diffusion Policy: 8)"""
+    temporal_ensemble: float | None = None
+    """chunk/diffusion: ACT's temporal ensembling m (predict every step, exp(-m i)-weighted mean; ACT: 0.01)"""
+    loss: Literal["l1", "l2"] = "l1"
+    """chunk: the regression loss"""
+    diffusion_steps: int = 100
+    """diffusion: DDPM steps in training"""
+    ddim_steps: int = 10
+    """diffusion: DDIM steps per action chunk when acting"""
+    batch_size: int | None = None
+    lr: float | None = None
+    """learning rate (robomimic: 1e-4; MimicGen's low-dim BC-RNN: 1e-3)"""
+    weight_decay: float | None = None
+    """AdamW's weight decay (0: Adam)"""
+    lr_schedule: Literal["constant", "cosine"] | None = None
+    """cosine: linear warm-up over --warmup-steps, then cosine to 0 at --steps"""
+    warmup_steps: int | None = None
+    ema: float | None = None
+    """evaluate an EMA of the weights with this decay (0: off; Diffusion Policy keeps one)"""
     steps: int = 20_000
     """gradient steps"""
     eval_every: int = 5000
     eval_episodes: int = 50
     horizon: int | None = None
-    """env steps per evaluation episode (default: the file's env option)"""
+    """env steps per evaluation episode (default: the file's)"""
+    device: str = "cpu"
+    """where the networks train and act: cpu or cuda (envs step on the CPU)"""
     torch_threads: int = 1
     out: str = "runs/bc"
 
 
+#: each family's defaults for the options left unset (a flag or a --preset wins)
+BASE = dict(hidden=400, layers=2, batch_size=100, lr=1e-4, weight_decay=0.0, lr_schedule="constant", warmup_steps=0,
+            ema=0.0)
+MODEL_DEFAULTS = {
+    "bc": {**BASE, "hidden": 1024},
+    "bc_rnn": BASE,
+    "chunk": {**BASE, "hidden": 512, "layers": 3, "batch_size": 256, "lr": 1e-3, "weight_decay": 1e-4,
+              "lr_schedule": "cosine", "warmup_steps": 500},
+    "diffusion": {**BASE, "hidden": 1024, "layers": 3, "batch_size": 256, "lr": 3e-4, "weight_decay": 1e-6,
+                  "lr_schedule": "cosine", "warmup_steps": 500, "ema": 0.999},
+}
+#: --preset: a model and its settings (gmm_modes and seq_len are set only where still at their defaults)
+PRESETS = {"none": {}, "mimicgen": dict(model="bc_rnn", hidden=400, layers=2, gmm_modes=5, lr=1e-3, seq_len=10,
+                                        batch_size=100)}
 #: What --smoke changes (fields left at their defaults).
-SMOKE = dict(steps=200, eval_every=200, eval_episodes=2, hidden=32, batch_size=16)
+SMOKE = dict(steps=200, eval_every=200, eval_episodes=2, hidden=32, batch_size=16, warmup_steps=20)
+
+
+def resolve(cfg: Config) -> Config:
+    """``cfg`` with --smoke's budget, then the preset's and the family's values in the options left unset."""
+    preset = PRESETS[cfg.preset]
+    if preset and cfg.model != preset["model"]:
+        raise SystemExit(f"recipes/bc.py: --preset {cfg.preset} trains --model {preset['model']}, not {cfg.model!r}")
+    return override_defaults(override_defaults(apply_smoke(cfg, SMOKE), preset), MODEL_DEFAULTS[cfg.model])
 
 
 def main(cfg: Config) -> dict:
-    cfg = apply_smoke(cfg, SMOKE)
+    cfg = resolve(cfg)
     if not cfg.demos:
         raise SystemExit("recipes/bc.py: pass --demos PATH (an HDF5 demo file)")
     seed_everything(cfg.seed)
@@ -75,50 +120,29 @@ def main(cfg: Config) -> dict:
     options = dict(args.get("env_kwargs") or {})
     if cfg.horizon is not None:
         options["horizon" if args["env_name"].startswith("robosuite:") else "max_steps"] = cfg.horizon
-    env = TransformedEnv(make_env(args["env_name"], **options), InitTracker())  # is_init resets the RNN state
-    obs_dim, act_dim = episodes[0]["observation"].shape[-1], episodes[0]["action"].shape[-1]
+    base = make_env(args["env_name"], **options)
     try:
-        index = observation_index(env.base_env, cfg.obs_keys)
+        device = resolve_device(cfg.device)
+        check_demos_fit_env(episodes, base, cfg.demos)
+        learner = make_learner(cfg.model, episodes, device=device, obs_index=observation_index(base, cfg.obs_keys),
+                               hidden=cfg.hidden, layers=cfg.layers, batch_size=cfg.batch_size, gmm_modes=cfg.gmm_modes,
+                               seq_len=cfg.seq_len, pad_windows=cfg.pad_windows, n_obs=cfg.n_obs, horizon=cfg.chunk,
+                               execute=cfg.execute, temporal_ensemble=cfg.temporal_ensemble, loss_function=cfg.loss,
+                               diffusion_steps=cfg.diffusion_steps, ddim_steps=cfg.ddim_steps, seed=cfg.seed)
     except ValueError as err:
         raise SystemExit(f"recipes/bc.py: {err}") from err
-    if cfg.model == "bc_rnn":
-        actor = BCRNNActor(obs_dim, act_dim, rnn_hidden=cfg.hidden, gmm_modes=cfg.gmm_modes, obs_index=index)
-        sample = make_sequence_buffer(episodes, cfg.seq_len, batch_size=cfg.batch_size, pad=cfg.pad_windows)
-    else:
-        actor = BCActor(obs_dim, act_dim, hidden=(cfg.hidden, cfg.hidden), gmm_modes=cfg.gmm_modes, obs_index=index)
-        sample = make_offline_buffer(episodes, batch_size=cfg.batch_size, keys=["observation", "action"]).sample
-    updater = Updater(BCLoss(actor), utd_ratio=1, lr=cfg.lr)
-    policy = BCPolicy(actor, horizon=cfg.seq_len)
+    schedule = cosine_with_warmup(cfg.steps, min(cfg.warmup_steps, cfg.steps - 1)) if cfg.lr_schedule == "cosine" else None
+    updater = Updater(learner.loss, utd_ratio=1, lr=cfg.lr, weight_decay=cfg.weight_decay, lr_schedule=schedule,
+                      ema_decay=cfg.ema or None)
+    env = history_env(base, learner.n_obs)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.steps, logger=cfg.logger, resume=cfg.resume)
-    state = run.load_checkpoint()
-    if state is not None:
-        try:
-            actor.load_state_dict(state["actor"]), updater.load_state_dict(state["updater"])
-            if "rng" in state:  # checkpoints written before exact resume hold none
-                set_global_rng_state(state["rng"])
-        except (RuntimeError, KeyError, ValueError) as err:
-            raise run.state_mismatch("BC policy", err) from err
-    history, t0 = list(state["history"]) if state else [], time.perf_counter()
-    while run.env_steps < cfg.steps:  # "env_steps" counts gradient steps here: BC takes none in the env
-        n = min(cfg.eval_every, cfg.steps - run.env_steps)
-        metrics = pretrain(updater, sample, n, demo_only=False)
-        run.advance(n)
-        policy.reset()
-        env.set_seed(cfg.seed + 1 + len(history))  # per evaluation: a resumed run evaluates the same episodes
-        # as robomimic's rollouts: an episode ends at its first success (batched zoo envs end there by themselves)
-        result = evaluate(env, policy, cfg.eval_episodes, stop_on_success=not env.batch_size)
-        history.append({"step": run.env_steps, "success_rate": result["success_rate"]})
-        run.log({"loss/bc": float(metrics["loss/critic"]), "eval/success_rate": result["success_rate"]}, run.env_steps)
-        run.save_checkpoint({"actor": actor.state_dict(), "updater": updater.state_dict(), "history": history,
-                             "rng": global_rng_state()}, run.env_steps)
-    best = max(history, key=lambda h: h["success_rate"])
-    summary = {"success_rate": history[-1]["success_rate"], "best_success_rate": best["success_rate"],
-               "best_step": best["step"], "eval_history": history, "num_demos": len(episodes),
-               "demos": cfg.demos, "model": cfg.model, "train_s": time.perf_counter() - t0}
+    summary = train_imitation(learner, updater, env, run, steps=cfg.steps, eval_every=cfg.eval_every,
+                              eval_episodes=cfg.eval_episodes, seed=cfg.seed)
+    summary.update(num_demos=len(episodes), demos=cfg.demos, device=str(device))
     run.finish(summary)
-    print(f"{cfg.model} on {cfg.demos} ({len(episodes)} demos, {args['env_name']}): final success "
-          f"{summary['success_rate']:.0%}, best {best['success_rate']:.0%} at step {best['step']} "
-          f"({cfg.eval_episodes} episodes per evaluation)")
+    print(f"{cfg.model} on {cfg.demos} ({len(episodes)} demos, {args['env_name']}): last success "
+          f"{summary['success_rate']:.0%}, best {summary['best_success_rate']:.0%} at step {summary['best_step']} "
+          f"(best of {summary['num_evaluations']} evaluations of {cfg.eval_episodes} episodes)")
     return summary
 
 

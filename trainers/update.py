@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 import warnings
 from typing import Callable, Literal
 
@@ -23,7 +24,7 @@ from torch import Tensor, nn
 
 from ..agents.loss import RobozooLoss
 
-__all__ = ["Updater", "compiled_or_eager", "metric_names", "soft_update_", "tune_malloc"]
+__all__ = ["Updater", "compiled_or_eager", "cosine_with_warmup", "make_ema", "metric_names", "soft_update_", "tune_malloc"]
 
 AdamImpl = Literal["fused", "foreach", "single"]
 
@@ -88,11 +89,47 @@ def tune_malloc(mmap_threshold: int = 1 << 30, trim_threshold: int = (1 << 31) -
     return bool(mallopt(M_MMAP_THRESHOLD, int(mmap_threshold))) and bool(mallopt(M_TRIM_THRESHOLD, int(trim_threshold)))
 
 
-def _adam(params: list[nn.Parameter], lr: float, impl: AdamImpl) -> torch.optim.Adam:
+def _adam(params: list[nn.Parameter], lr: float, impl: AdamImpl, weight_decay: float = 0.0) -> torch.optim.Optimizer:
+    """Adam, or AdamW (decoupled weight decay, Loshchilov & Hutter 2019) when ``weight_decay > 0``."""
     options = {"fused": {"fused": True}, "foreach": {"foreach": True}, "single": {"foreach": False}}
     if impl not in options:
         raise ValueError(f"Updater: adam_impl must be one of {sorted(options)}, got {impl!r}")
+    if weight_decay:
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, **options[impl])
     return torch.optim.Adam(params, lr=lr, **options[impl])
+
+
+def cosine_with_warmup(total_steps: int, warmup_steps: int = 0) -> Callable[[int], float]:
+    """The learning-rate factor of step ``n``: linear warm-up ``n / W`` for ``W`` steps, then a cosine from 1 to 0
+    at ``total_steps`` (Diffusion Policy's and ACT's schedule; ``torch.optim.lr_scheduler.LambdaLR`` applies it).
+
+    >>> f = cosine_with_warmup(110, 10)
+    >>> [round(f(n), 3) for n in (0, 5, 10, 60, 110)]
+    [0.0, 0.5, 1.0, 0.5, 0.0]
+    """
+    if total_steps < 1 or not 0 <= warmup_steps < total_steps:
+        raise ValueError(f"cosine_with_warmup: need total_steps >= 1 and 0 <= warmup_steps < total_steps, got "
+                         f"{total_steps} and {warmup_steps}")
+
+    def factor(n: int) -> float:
+        if n < warmup_steps:
+            return n / warmup_steps
+        return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (n - warmup_steps) / (total_steps - warmup_steps))))
+
+    return factor
+
+
+def make_ema(module: nn.Module, decay: float) -> torch.optim.swa_utils.AveragedModel:
+    """An exponential moving average of ``module``'s parameters (torch's ``AveragedModel``), with the usual
+    warm-up: step ``n`` averages with ``min(decay, (1 + n) / (10 + n))``, so early weights fade fast."""
+    if not 0.0 < decay < 1.0:
+        raise ValueError(f"make_ema: decay must be in (0, 1), got {decay}")
+
+    def avg(averaged: Tensor, current: Tensor, num_averaged: Tensor) -> Tensor:
+        d = min(decay, (1.0 + float(num_averaged)) / (10.0 + float(num_averaged)))
+        return averaged + (1.0 - d) * (current - averaged)  # θ̄ ← d θ̄ + (1 − d) θ
+
+    return torch.optim.swa_utils.AveragedModel(module, avg_fn=avg)
 
 
 class Updater:
@@ -122,6 +159,11 @@ class Updater:
         on_critic_step: ``f(batch, out)`` called after every critic step with the minibatch
             and the detached loss TensorDict (e.g. a prioritised buffer's priority update from
             ``out["td_error"]``); also an attribute, so a recipe can swap it between phases.
+        weight_decay: AdamW's decoupled weight decay (0: plain Adam).
+        lr_schedule: ``f(n) -> factor`` of the learning rate after ``n`` steps of each optimiser
+            (e.g. :func:`cosine_with_warmup`), through ``LambdaLR``.
+        ema_decay: keep :attr:`ema`, an exponential moving average of the critic part's network
+            (:func:`make_ema`; Diffusion Policy evaluates its EMA weights), updated after every critic step.
 
     :meth:`step` returns detached 0-d tensors keyed ``loss/critic``, ``loss/actor``,
     ``loss/alpha`` and ``train/<other scalar>`` (e.g. ``train/alpha``, ``train/entropy``,
@@ -143,7 +185,9 @@ class Updater:
                  critic_lr: float | None = None, actor_lr: float | None = None, alpha_lr: float | None = None,
                  adam_impl: AdamImpl = "fused", actor_every: int = 1, compile: bool = False,
                  target_update_period: int = 1, check_finite: bool = True,
-                 on_critic_step: Callable[[TensorDictBase, TensorDictBase], None] | None = None) -> None:
+                 on_critic_step: Callable[[TensorDictBase, TensorDictBase], None] | None = None,
+                 weight_decay: float = 0.0, lr_schedule: Callable[[int], float] | None = None,
+                 ema_decay: float | None = None) -> None:
         if not isinstance(loss_module, RobozooLoss):
             raise TypeError(f"Updater: {type(loss_module).__name__} is not a robozoo.agents.RobozooLoss; subclass it and "
                             "define critic_loss (and actor_loss / alpha_loss), see robozoo.agents.loss")
@@ -159,10 +203,14 @@ class Updater:
         groups = loss_module.parameter_groups()
         if not groups["critic"]:
             raise ValueError(f"Updater: {type(loss_module).__name__} has no trainable critic parameters")
-        self.critic_optimizer = _adam(groups["critic"], critic_lr or lr, adam_impl)
-        self.actor_optimizer = _adam(groups["actor"], actor_lr or lr, adam_impl) if groups["actor"] else None
+        self.critic_optimizer = _adam(groups["critic"], critic_lr or lr, adam_impl, weight_decay)
+        self.actor_optimizer = _adam(groups["actor"], actor_lr or lr, adam_impl, weight_decay) if groups["actor"] else None
         alpha_impl = "foreach" if adam_impl == "fused" else adam_impl  # one scalar: nothing to fuse
         self.alpha_optimizer = _adam(groups["alpha"], alpha_lr or lr, alpha_impl) if groups["alpha"] else None
+        self.schedulers = {} if lr_schedule is None else {
+            name: torch.optim.lr_scheduler.LambdaLR(opt, lr_schedule)
+            for name, opt in (("critic", self.critic_optimizer), ("actor", self.actor_optimizer)) if opt is not None}
+        self.ema = None if ema_decay is None else make_ema(getattr(loss_module, loss_module.networks["critic"]), ema_decay)
         self._targets, self._sources = self._target_tensors(loss_module)
         self._critic_loss = loss_module.critic_loss
         self._actor_loss = loss_module.actor_loss if self.actor_optimizer is not None else None
@@ -197,6 +245,10 @@ class Updater:
         self.critic_optimizer.zero_grad(set_to_none=True)
         out.get("loss_critic").backward()
         self.critic_optimizer.step()
+        if "critic" in self.schedulers:
+            self.schedulers["critic"].step()
+        if self.ema is not None:
+            self.ema.update_parameters(getattr(self.loss_module, self.loss_module.networks["critic"]))
         self.num_critic_steps += 1
         if self._targets and self.num_critic_steps % self.target_update_period == 0:
             soft_update_(self._targets, self._sources, self.tau)  # θ' ← (1 − τ) θ' + τ θ (τ = 1: copy)
@@ -212,6 +264,8 @@ class Updater:
         self.actor_optimizer.zero_grad(set_to_none=True)
         out.get("loss_actor").backward()
         self.actor_optimizer.step()
+        if "actor" in self.schedulers:
+            self.schedulers["actor"].step()
         out = out.detach()
         if self.alpha_optimizer is not None:
             alpha_out = self.loss_module.alpha_loss(td)
@@ -242,9 +296,14 @@ class Updater:
 
     def state_dict(self) -> dict:
         """Optimiser states and the step count (the networks live in the loss module's own state_dict)."""
-        return {"num_steps": self.num_steps, "num_critic_steps": self.num_critic_steps, "critic_optimizer": self.critic_optimizer.state_dict(),
-                "actor_optimizer": None if self.actor_optimizer is None else self.actor_optimizer.state_dict(),
-                "alpha_optimizer": None if self.alpha_optimizer is None else self.alpha_optimizer.state_dict()}
+        state = {"num_steps": self.num_steps, "num_critic_steps": self.num_critic_steps, "critic_optimizer": self.critic_optimizer.state_dict(),
+                 "actor_optimizer": None if self.actor_optimizer is None else self.actor_optimizer.state_dict(),
+                 "alpha_optimizer": None if self.alpha_optimizer is None else self.alpha_optimizer.state_dict()}
+        if self.schedulers:
+            state["schedulers"] = {name: s.state_dict() for name, s in self.schedulers.items()}
+        if self.ema is not None:
+            state["ema"] = self.ema.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict`'s output."""
@@ -258,3 +317,11 @@ class Updater:
                                  "but not in the checkpoint; build the Updater with the same loss module")
             if opt is not None:
                 opt.load_state_dict(state[name])
+        for name, what in (("schedulers", self.schedulers), ("ema", self.ema)):
+            if bool(what) != (name in state):
+                raise ValueError(f"Updater.load_state_dict: the {name} are {'absent' if not what else 'present'} here but "
+                                 "not in the checkpoint; build the Updater with the same lr_schedule / ema_decay")
+        for name, sched in self.schedulers.items():
+            sched.load_state_dict(state["schedulers"][name])
+        if self.ema is not None:
+            self.ema.load_state_dict(state["ema"])
