@@ -11,6 +11,7 @@ ACT's temporal ensembling).
 - :class:`ChunkActor`: an MLP ``[.., n_obs·D] -> [.., H, A]`` (tanh: robozoo's actions are in ``[-1, 1]``).
 - :class:`ChunkBCLoss`: torchrl's ``BCLoss`` (L1 or L2 over the chunk, padded steps masked out)
   as a :class:`~robozoo.agents.loss.RobozooLoss`, so the shared Updater steps it.
+- :class:`ACTActor`, :class:`ACTChunkLoss`: ACT (Zhao et al. 2023) on torchrl's ``ACTModel`` / ``ACTLoss``.
 - :class:`ChunkDenoiser`, :func:`make_diffusion_actor`, :class:`DiffusionChunkLoss`: Diffusion
   Policy (Chi et al. 2023) on torchrl's ``DiffusionActor`` / ``DiffusionBCLoss`` (ε-prediction,
   DDPM training) with :func:`ddim_sample` for few-step deterministic acting (Song et al. 2021).
@@ -36,7 +37,7 @@ from torchrl.objectives import DiffusionBCLoss
 from .loss import RobozooLoss
 from .networks import ObservationNormalizer
 
-__all__ = ["HISTORY_KEY", "CHUNK_KEY", "PAD_KEY", "ChunkActor", "ChunkBCLoss", "ChunkDenoiser", "DiffusionChunkLoss",
+__all__ = ["HISTORY_KEY", "CHUNK_KEY", "PAD_KEY", "ChunkActor", "ChunkBCLoss", "ACTActor", "ACTChunker", "ACTChunkLoss", "ChunkDenoiser", "DiffusionChunkLoss",
            "make_diffusion_actor", "ddim_sample", "DDIMPolicy", "TemporalEnsemble", "temporal_weights", "ChunkPolicy",
            "diffusion_betas"]
 
@@ -152,6 +153,82 @@ class ChunkBCLoss(_ChunkLossBase):
         if self.check_finite:
             self._check_finite(loss, td)
         return TensorDict({"loss_critic": loss}, [])
+
+
+# -- ACT ---------------------------------------------------------------------------------------------------------------
+class ACTActor(nn.Module):
+    """ACT (Zhao et al. 2023) on low-dim inputs: torchrl's ``ACTModel`` (a CVAE encoder over the expert chunk and a
+    DETR-style transformer decoder) reading the standardised observation history.
+
+    ``forward(history, action_chunk=None)`` -> ``(action_pred [.., H, A], mu, log_var)``: with the expert chunk
+    (training) the latent comes from the encoder; without it, ``z = 0`` (the prior's mean, as ACT acts).
+
+    Args:
+        obs_dim, action_dim, n_obs, horizon, obs_index, obs_stats: as :class:`ChunkActor`.
+        hidden: the transformer width; ``encoder_layers`` / ``decoder_layers``, ``heads``: its shape
+            (ACT: 256, 4, 7, 8); ``latent_dim``: the CVAE latent (ACT: 32).
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, *, n_obs: int = 1, horizon: int = 16, hidden: int = 256,
+                 encoder_layers: int = 2, decoder_layers: int = 4, heads: int = 8, latent_dim: int = 32,
+                 dropout: float = 0.1, obs_index: Sequence[int] | None = None, obs_stats=None):
+        super().__init__()
+        from torchrl.modules.models import ACTModel
+
+        self.history = _History(obs_dim, n_obs, obs_index, obs_stats)
+        self.horizon, self.action_dim = horizon, action_dim
+        self.model = ACTModel(self.history.out_dim, action_dim, horizon, hidden_dim=hidden, nheads=heads,
+                              num_encoder_layers=encoder_layers, num_decoder_layers=decoder_layers,
+                              latent_dim=latent_dim, dropout=dropout)
+
+    def forward(self, history: Tensor, action_chunk: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        return self.model(self.history(history), action_chunk)
+
+
+class ACTChunker(nn.Module):
+    """An :class:`ACTActor` as a chunk predictor ``[B, n_obs·D] -> [B, H, A]`` (``z = 0``, eval mode: no dropout)."""
+
+    def __init__(self, actor: ACTActor):
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, history: Tensor) -> Tensor:
+        was_training = self.actor.training
+        self.actor.eval()
+        try:
+            return self.actor(history)[0].clamp(-1, 1)
+        finally:
+            self.actor.train(was_training)
+
+
+class ACTChunkLoss(_ChunkLossBase):
+    """ACT's loss, ``L = ||â − a||_1 + β KL(q(z | o, a) || N(0, I))`` (Zhao et al. 2023, Alg. 1), by torchrl's ``ACTLoss``.
+
+    ACT drops the padded steps from the L1 term; torchrl's ``ACTLoss`` averages over every step, so the
+    padded steps (copies of the episode's last action) stay in, as in :class:`DiffusionChunkLoss`.
+
+    Args:
+        actor: an :class:`ACTActor`.
+        kl_weight: β (ACT: 10).
+    """
+
+    def __init__(self, actor: ACTActor, *, kl_weight: float = 10.0, check_finite: bool = True):
+        super().__init__()
+        from torchrl.objectives import ACTLoss
+
+        self.actor_network, self.check_finite = actor, check_finite
+        module = TensorDictModule(actor, in_keys=["observation", "action_chunk"], out_keys=["action_pred", "mu", "log_var"])
+        self._act = ACTLoss(module, kl_weight=kl_weight)
+        self._act.set_keys(action_chunk=CHUNK_KEY)
+
+    def critic_loss(self, td: TensorDictBase) -> TensorDictBase:
+        history, _ = self._chunk_batch(td, self.actor_network.horizon, self.actor_network.action_dim)
+        out = self._act(TensorDict({"observation": history, CHUNK_KEY: td.get(CHUNK_KEY)}, td.batch_size))
+        loss = out.get("loss_act")
+        if self.check_finite:
+            self._check_finite(loss, td)
+        return TensorDict({"loss_critic": loss, "loss_kl": out.get("loss_kl"),
+                           "loss_reconstruction": out.get("loss_reconstruction")}, [])
 
 
 # -- Diffusion Policy --------------------------------------------------------------------------------------------------

@@ -29,9 +29,9 @@ class Config(RunConfig):
 
     demos: str = ""
     """the HDF5 demo file (robomimic layout; its env_args say which env to evaluate in)"""
-    model: Literal["bc", "bc_rnn", "chunk", "diffusion"] = "bc_rnn"
+    model: Literal["bc", "bc_rnn", "chunk", "act", "diffusion"] = "bc_rnn"
     """bc: MLP; bc_rnn: LSTM over windows (robomimic's BC-RNN); chunk: an MLP predicting --chunk actions from
-    --n-obs frames; diffusion: Diffusion Policy (DDPM training, DDIM acting). Each family's defaults: MODEL_DEFAULTS"""
+    --n-obs frames; act: ACT (a CVAE transformer, torchrl's ACTModel); diffusion: Diffusion Policy (DDPM training, DDIM acting). Each family's defaults: MODEL_DEFAULTS"""
     preset: Literal["none", "mimicgen"] = "none"
     """mimicgen: BC-RNN at MimicGen's low-dim settings (2 x 400 LSTM, GMM 5 modes, lr 1e-3, sequences of 10, batch 100)"""
     gmm_modes: int = 0
@@ -75,8 +75,7 @@ class Config(RunConfig):
     """gradient steps"""
     eval_every: int = 5000
     eval_episodes: int = 50
-    horizon: int | None = None
-    """env steps per evaluation episode (default: the file's)"""
+    horizon: int | None = None  # env steps per evaluation episode (default: the file's)
     device: str = "cpu"
     """where the networks train and act: cpu or cuda (envs step on the CPU)"""
     torch_threads: int = 1
@@ -91,6 +90,7 @@ MODEL_DEFAULTS = {
     "bc_rnn": BASE,
     "chunk": {**BASE, "hidden": 512, "layers": 3, "batch_size": 256, "lr": 1e-3, "weight_decay": 1e-4,
               "lr_schedule": "cosine", "warmup_steps": 500},
+    "act": {**BASE, "hidden": 256, "layers": 4, "batch_size": 256, "lr": 1e-4, "weight_decay": 1e-4},
     "diffusion": {**BASE, "hidden": 1024, "layers": 3, "batch_size": 256, "lr": 3e-4, "weight_decay": 1e-6,
                   "lr_schedule": "cosine", "warmup_steps": 500, "ema": 0.999},
 }

@@ -163,7 +163,7 @@ def _reach_demos(n=50):
     return env, collect_demos(env, make_expert(env), n)
 
 
-@pytest.mark.parametrize("model", ["chunk", "diffusion"])
+@pytest.mark.parametrize("model", ["chunk", "act", "diffusion"])
 def test_chunked_learners_beat_a_random_policy_on_reaching(model):
     """50 expert demos of zoo:reach-2dof, 3 cm target (random: ~10 % of episodes); a few hundred steps."""
     from robozoo.collectors import evaluate
@@ -267,7 +267,7 @@ def test_demos_of_another_action_width_are_refused_naming_both():
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
-@pytest.mark.parametrize("model", ["bc_rnn", "chunk", "diffusion"])
+@pytest.mark.parametrize("model", ["bc_rnn", "chunk", "act", "diffusion"])
 def test_learners_train_and_act_on_cuda(model):
     from robozoo.trainers.imitation import history_env, make_learner
 

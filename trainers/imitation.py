@@ -5,6 +5,7 @@ sampler, env-side transforms, and how to act with a set of weights) for
 
 - ``bc`` / ``bc_rnn``: robomimic's BC and BC-RNN (:mod:`robozoo.agents.bc`);
 - ``chunk``: chunked regression (:class:`~robozoo.agents.chunking.ChunkActor`, torchrl's ``BCLoss``);
+- ``act``: ACT on torchrl's ``ACTModel`` / ``ACTLoss`` (``z = 0`` when acting);
 - ``diffusion``: Diffusion Policy on torchrl's ``DiffusionActor`` / ``DiffusionBCLoss``, acting by DDIM.
 
 :func:`train_imitation` runs the gradient steps in blocks of ``eval_every`` through the shared
@@ -25,7 +26,7 @@ from torch import nn
 from torchrl.envs import CatFrames, Compose, EnvBase, InitTracker, TransformedEnv
 
 from ..agents import BCActor, BCLoss, BCPolicy, BCRNNActor
-from ..agents.chunking import (HISTORY_KEY, ChunkActor, ChunkBCLoss, ChunkDenoiser, ChunkPolicy, DDIMPolicy,
+from ..agents.chunking import (HISTORY_KEY, ACTActor, ACTChunker, ACTChunkLoss, ChunkActor, ChunkBCLoss, ChunkDenoiser, ChunkPolicy, DDIMPolicy,
                                DiffusionChunkLoss, make_diffusion_actor)
 from ..agents.loss import RobozooLoss
 from ..collectors import evaluate
@@ -38,7 +39,7 @@ from .update import Updater
 __all__ = ["MODELS", "Learner", "make_learner", "history_env", "check_demos_fit_env", "train_imitation"]
 
 #: the policy families :func:`make_learner` builds
-MODELS = ("bc", "bc_rnn", "chunk", "diffusion")
+MODELS = ("bc", "bc_rnn", "chunk", "act", "diffusion")
 
 
 @dataclasses.dataclass
@@ -96,7 +97,8 @@ def make_learner(model: str, episodes: list[TensorDictBase], *, device: torch.de
         episodes: the demos (batch ``[T]`` each).
         device: where the network, its minibatches and its forward passes live (envs stay on the CPU).
         obs_index: the observation entries the policy reads (None: all).
-        hidden, layers: MLP widths/depth (the LSTM's width for ``bc_rnn``, 2 layers).
+        hidden, layers: MLP widths/depth (the LSTM's for ``bc_rnn``; for ``act`` the transformer's width and
+            decoder layers, with ``layers // 2`` encoder layers).
         batch_size: rows (windows for ``bc_rnn``) per minibatch.
         gmm_modes: ``bc``/``bc_rnn``: robomimic's GMM head with this many modes (0: deterministic).
         seq_len, pad_windows: ``bc_rnn``'s windows (robomimic: 10, padded).
@@ -128,6 +130,11 @@ def make_learner(model: str, episodes: list[TensorDictBase], *, device: torch.de
         network = ChunkActor(obs_dim, act_dim, hidden=widths, **common).to(device)
         loss: RobozooLoss = ChunkBCLoss(network, loss_function=loss_function)
         chunker: Callable[[nn.Module], nn.Module] = lambda weights: weights
+    elif model == "act":
+        network = ACTActor(obs_dim, act_dim, hidden=hidden, encoder_layers=max(1, layers // 2), decoder_layers=layers,
+                           **common).to(device)
+        loss = ACTChunkLoss(network)
+        chunker = ACTChunker
     else:
         network = make_diffusion_actor(ChunkDenoiser(obs_dim, act_dim, hidden=widths, **common),
                                        num_steps=diffusion_steps).to(device)
