@@ -1,6 +1,7 @@
 """MimicGen end to end on robosuite:Lift (sources -> generate -> files), and the bad inputs it must survive."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -69,6 +70,29 @@ def test_generation_survives_a_dead_worker_and_writes_valid_files(lift_sources, 
     assert len(again) == 2 and again[0].ends[0] < again[0].T
     assert not (tmp_path / "demo.hdf5.partial").exists()
     _robomimic_reads(tmp_path / "demo.hdf5", num_demos=2)
+
+
+def _die():
+    os._exit(3)
+
+
+def test_a_chunk_sent_to_a_pool_broken_since_the_last_wait_is_returned_as_lost_not_raised():
+    """A worker dies and the loop sends the next chunk before it waits again: the submit must not raise (that
+    killed a 1,000-demo run); the chunk comes back as a BrokenProcessPool future, which the loop re-runs."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from robozoo.collectors.mimicgen.datagen import _LocalPool
+
+    pool = _LocalPool(1)
+    try:
+        with pytest.raises(BrokenProcessPool):
+            pool.submit(_die).result(timeout=60)
+        late = pool.submit(abs, -1)  # the pool is broken now
+        assert isinstance(late.exception(timeout=5), BrokenProcessPool)
+        pool.restart()
+        assert pool.submit(abs, -2).result(timeout=60) == 2
+    finally:
+        pool.close()
 
 
 def _datasets(path):

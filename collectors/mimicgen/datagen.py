@@ -192,16 +192,21 @@ class _LocalPool:
                                    initargs=(os.getpid(),))
 
     def submit(self, fn, *args):
-        if self.pool is None:
-            from concurrent.futures import Future
+        from concurrent.futures import Future
 
+        if self.pool is None:
             f = Future()
             try:
                 f.set_result(fn(*args))
             except Exception as e:  # noqa: BLE001 - handed to the caller through the future
                 f.set_exception(e)
             return f
-        return self.pool.submit(fn, *args)
+        try:
+            return self.pool.submit(fn, *args)
+        except BrokenProcessPool as e:  # a worker died since the last wait: this chunk is lost with the pool's
+            f = Future()                # others, and the caller restarts the pool and re-sends them all
+            f.set_exception(e)
+            return f
 
     def restart(self):
         self.pool.shutdown(wait=False, cancel_futures=True)
