@@ -7,8 +7,9 @@ low-dim NutAssemblySquare shapes (23 observation entries as robomimic's keys, 7 
 - ``robomimic_bc_rnn``: robomimic 0.3.0's ``BC_RNN_GMM`` at the same config (``algo_factory``, ``train_on_batch``);
 - ``torch_lstm_floor``: the bare fused ``nn.LSTM`` + linear head + MSE + fused Adam at the same
   shapes (what torch's CPU LSTM allows; no GMM, no robomimic bookkeeping);
-- ``robozoo_chunk``: ``--model chunk`` (MLP 3 x 512 over 2 frames -> 16 x 7, B 256, AdamW);
-- ``robozoo_diffusion``: ``--model diffusion`` (denoiser MLP 3 x 1024, B 256, AdamW, EMA).
+- ``robozoo_chunk``, ``robozoo_act``, ``robozoo_diffusion``: ``--model chunk|act|diffusion`` at their
+  ``MODEL_DEFAULTS`` (2 frames -> 16 x 7 actions; chunk: MLP 3 x 512, B 256; act: ACTModel 128 wide, 1 + 2
+  layers, B 64; diffusion: denoiser MLP 3 x 512, B 256, EMA).
 
 Variants run interleaved round by round; each rate is the best round (best of ``--rounds`` x
 ``--steps``), so load from other processes hits all alike. ``samples_per_s`` = steps/s x rows per
@@ -35,6 +36,7 @@ from torch import nn
 
 from robozoo.agents import BCLoss, BCRNNActor
 from robozoo.common import resolve_device
+from robozoo.recipes.bc import MODEL_DEFAULTS
 from robozoo.trainers import Updater
 from robozoo.trainers.imitation import make_learner
 
@@ -124,9 +126,11 @@ def torch_lstm_floor(device: torch.device):
 
 
 def robozoo_chunked(model: str, device: torch.device):
-    hidden = {"chunk": 512, "diffusion": 1024}[model]
-    learner = make_learner(model, _episodes(), device=device, obs_index=None, hidden=hidden, layers=3, batch_size=256)
-    updater = Updater(learner.loss, utd_ratio=1, lr=1e-4, weight_decay=1e-6, ema_decay=0.999 if model == "diffusion" else None)
+    """A chunked family at ``recipes/bc.py``'s defaults for it (``MODEL_DEFAULTS``)."""
+    d = MODEL_DEFAULTS[model]
+    learner = make_learner(model, _episodes(), device=device, obs_index=None, hidden=d["hidden"], layers=d["layers"],
+                           batch_size=d["batch_size"])
+    updater = Updater(learner.loss, utd_ratio=1, lr=d["lr"], weight_decay=d["weight_decay"], ema_decay=d["ema"] or None)
     batches = [learner.sample() for _ in range(4)]
     count = iter(range(10 ** 9))
     return lambda: updater.critic_step(batches[next(count) % 4])
@@ -157,10 +161,10 @@ def main() -> None:
     torch.manual_seed(0)
     rm_step, rm_class, stubbed = robomimic_bc_rnn(device)
     variants = {"robozoo_bc_rnn": robozoo_bc_rnn(device), "robomimic_bc_rnn": rm_step,
-                "torch_lstm_floor": torch_lstm_floor(device), "robozoo_chunk": robozoo_chunked("chunk", device),
-                "robozoo_diffusion": robozoo_chunked("diffusion", device)}
+                "torch_lstm_floor": torch_lstm_floor(device),
+                **{f"robozoo_{m}": robozoo_chunked(m, device) for m in ("chunk", "act", "diffusion")}}
     rows = {"robozoo_bc_rnn": B_RNN * L, "robomimic_bc_rnn": B_RNN * L, "torch_lstm_floor": B_RNN * L,
-            "robozoo_chunk": 256, "robozoo_diffusion": 256}
+            **{f"robozoo_{m}": MODEL_DEFAULTS[m]["batch_size"] for m in ("chunk", "act", "diffusion")}}
     for step in variants.values():  # warm-up
         step(), step()
     best = dict.fromkeys(variants, 0.0)

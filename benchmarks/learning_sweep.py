@@ -63,7 +63,8 @@ def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "s
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
     rows = {}
     for variant in variants:
-        hists = [json.loads((out / variant / f"seed{s}" / "summary.json").read_text())["eval_history"] for s in seeds]
+        summaries = [json.loads((out / variant / f"seed{s}" / "summary.json").read_text()) for s in seeds]
+        hists = [summary["eval_history"] for summary in summaries]
         n = min(len(h) for h in hists)
         steps = np.array([e["env_steps"] for e in hists[0][:n]], dtype=float)
         vals = np.array([[e[metric] for e in h[:n]] for h in hists], dtype=float)  # [seeds, evals]
@@ -76,6 +77,10 @@ def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "s
             "env_steps": int(steps[-1]), "wall_s_mean": float(np.nanmean(wall[:, -1])),
             "wall_s_to_90pct": first90, "seeds": seeds,
         }
+        if is_rate:  # best-of-N evaluations (what MimicGen and robomimic report; optimistic, so beside the last)
+            best = vals.max(1)
+            rows[variant].update(best_mean=float(best.mean()), best_std=float(best.std()), best_per_seed=best.tolist(),
+                                 num_evaluations=n)
         line = ax_s.plot(steps, vals.mean(0), label=variant)[0]
         ax_s.fill_between(steps, vals.min(0), vals.max(0), color=line.get_color(), alpha=0.2)
         ax_t.plot(np.nanmean(wall, 0) / 60, vals.mean(0), label=variant, color=line.get_color())
@@ -88,12 +93,14 @@ def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "s
     fmt = (lambda x: f"{x:.0%}") if is_rate else (lambda x: f"{x:.1f}")
     name = "success" if is_rate else metric.replace("_", " ")
     lines = [f"| variant | final {name} (mean ± std) | per seed | AUC (mean ± std) | env steps | wall (min) |"
-             + (" min to ≥ 90 % |" if is_rate else ""), "|---|---|---|---|---|---|" + ("---|" if is_rate else "")]
+             + (" min to ≥ 90 % | best of N (mean, per seed) |" if is_rate else ""),
+             "|---|---|---|---|---|---|" + ("---|---|" if is_rate else "")]
     for v, r in rows.items():
         line = (f"| {v} | {fmt(r['final_mean'])} ± {fmt(r['final_std'])} | {', '.join(fmt(x) for x in r['final_per_seed'])} | "
                 f"{r['auc_mean']:.2f} ± {r['auc_std']:.2f} | {r['env_steps']} | {r['wall_s_mean'] / 60:.1f} |")
         if is_rate:
             line += " " + ", ".join("–" if t is None else f"{t / 60:.1f}" for t in r["wall_s_to_90pct"]) + " |"
+            line += f" {fmt(r['best_mean'])} of {r['num_evaluations']} ({', '.join(fmt(x) for x in r['best_per_seed'])}) |"
         lines.append(line)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     result = {"task": out.name, "metric": metric, "variants": rows, "curves": str(out / "curves.png"),

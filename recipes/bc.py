@@ -51,8 +51,8 @@ class Config(RunConfig):
     """chunk/diffusion: frames of observation history read (Diffusion Policy: 2)"""
     chunk: int = 16
     """chunk/diffusion: H, actions predicted per call (Diffusion Policy: 16)"""
-    execute: int = 8
-    """chunk/diffusion: actions run per prediction (receding horizon; Diffusion Policy: 8)"""
+    execute: int | None = None
+    """chunked families: actions run per prediction (receding horizon; Diffusion Policy: 8)"""
     temporal_ensemble: float | None = None
     """chunk/diffusion: ACT's temporal ensembling m (predict every step, exp(-m i)-weighted mean; ACT: 0.01)"""
     loss: Literal["l1", "l2"] = "l1"
@@ -84,15 +84,15 @@ class Config(RunConfig):
 
 #: each family's defaults for the options left unset (a flag or a --preset wins)
 BASE = dict(hidden=400, layers=2, batch_size=100, lr=1e-4, weight_decay=0.0, lr_schedule="constant", warmup_steps=0,
-            ema=0.0)
+            ema=0.0, execute=1)
 MODEL_DEFAULTS = {
     "bc": {**BASE, "hidden": 1024},
     "bc_rnn": BASE,
     "chunk": {**BASE, "hidden": 512, "layers": 3, "batch_size": 256, "lr": 1e-3, "weight_decay": 1e-4,
               "lr_schedule": "cosine", "warmup_steps": 500},
-    "act": {**BASE, "hidden": 256, "layers": 4, "batch_size": 256, "lr": 1e-4, "weight_decay": 1e-4},
-    "diffusion": {**BASE, "hidden": 1024, "layers": 3, "batch_size": 256, "lr": 3e-4, "weight_decay": 1e-6,
-                  "lr_schedule": "cosine", "warmup_steps": 500, "ema": 0.999},
+    "act": {**BASE, "hidden": 128, "layers": 2, "batch_size": 64, "lr": 1e-4, "weight_decay": 1e-4},
+    "diffusion": {**BASE, "hidden": 512, "layers": 3, "batch_size": 256, "lr": 3e-4, "weight_decay": 1e-6,
+                  "lr_schedule": "cosine", "warmup_steps": 500, "ema": 0.999, "execute": 8},
 }
 #: --preset: a model and its settings (gmm_modes and seq_len are set only where still at their defaults)
 PRESETS = {"none": {}, "mimicgen": dict(model="bc_rnn", hidden=400, layers=2, gmm_modes=5, lr=1e-3, seq_len=10,

@@ -45,7 +45,7 @@ def chunk_episode(episode: TensorDictBase, n_obs: int, horizon: int) -> TensorDi
     done = torch.zeros(1, T, 1, dtype=torch.bool)
     done[0, -1] = True
     window = TensorDict({"observation": obs[None], "action": action[None],
-                         ("next", "observation"): obs[None], ("next", "done"): done}, [1, T])
+                         ("next", "observation"): obs[None], ("next", "done"): done}, [1, T], names=[None, "time"])
     window = CatFrames(N=n_obs, dim=-1, in_keys=["observation"], out_keys=[HISTORY_KEY], padding="same")(window)
     window = ActionChunkTransform(horizon, chunk_key=CHUNK_KEY, pad_key=PAD_KEY, done_key=None)(window)
     return TensorDict({HISTORY_KEY: window.get(HISTORY_KEY)[0], CHUNK_KEY: window.get(CHUNK_KEY)[0],

@@ -280,3 +280,14 @@ def test_learners_train_and_act_on_cuda(model):
     env = history_env(env, learner.n_obs)
     td = learner.policy(updater.ema.module)(env.reset())
     assert td["action"].device.type == "cpu" and td["action"].shape == env.action_spec.shape
+
+
+def test_bc_update_benchmark_prints_every_learners_rate_beside_robomimics():
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bc_update.py"), "--rounds", "1", "--steps", "1"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout[proc.stdout.index("{"):])
+    assert out["robomimic_algo"] == "BC_RNN_GMM" and out["device"] == "cpu"
+    for name in ("robozoo_bc_rnn", "robomimic_bc_rnn", "torch_lstm_floor", "robozoo_chunk", "robozoo_act",
+                 "robozoo_diffusion"):
+        assert out[f"{name}_steps_per_s"] > 0

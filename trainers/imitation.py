@@ -98,7 +98,7 @@ def make_learner(model: str, episodes: list[TensorDictBase], *, device: torch.de
         device: where the network, its minibatches and its forward passes live (envs stay on the CPU).
         obs_index: the observation entries the policy reads (None: all).
         hidden, layers: MLP widths/depth (the LSTM's for ``bc_rnn``; for ``act`` the transformer's width and
-            decoder layers, with ``layers // 2`` encoder layers).
+            decoder layers, with ``layers // 2`` encoder layers and ``hidden // 32`` heads).
         batch_size: rows (windows for ``bc_rnn``) per minibatch.
         gmm_modes: ``bc``/``bc_rnn``: robomimic's GMM head with this many modes (0: deterministic).
         seq_len, pad_windows: ``bc_rnn``'s windows (robomimic: 10, padded).
@@ -132,7 +132,7 @@ def make_learner(model: str, episodes: list[TensorDictBase], *, device: torch.de
         chunker: Callable[[nn.Module], nn.Module] = lambda weights: weights
     elif model == "act":
         network = ACTActor(obs_dim, act_dim, hidden=hidden, encoder_layers=max(1, layers // 2), decoder_layers=layers,
-                           **common).to(device)
+                           heads=max(1, hidden // 32), **common).to(device)
         loss = ACTChunkLoss(network)
         chunker = ACTChunker
     else:
@@ -182,7 +182,8 @@ def train_imitation(learner: Learner, updater: Updater, env: EnvBase, run: RunOu
         policy = learner.policy(updater.ema.module if updater.ema is not None else learner.network)
         env.set_seed(seed + 1 + len(history))
         result = evaluate(env, policy, eval_episodes, stop_on_success=not env.batch_size)
-        history.append({"step": run.env_steps, "success_rate": result["success_rate"], "eval_s": result["wall_s"]})
+        history.append({"step": run.env_steps, "env_steps": run.env_steps, "success_rate": result["success_rate"],
+                        "eval_s": result["wall_s"], "train_s": train_s, "wall_s": run.wall_s})
         run.log({"loss/bc": float(metrics["loss/critic"]), "eval/success_rate": result["success_rate"],
                  "train/lr": updater.critic_optimizer.param_groups[0]["lr"]}, run.env_steps)
         run.save_checkpoint({"model": learner.model, "actor": learner.network.state_dict(), "updater": updater.state_dict(),
