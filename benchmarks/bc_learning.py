@@ -42,4 +42,4 @@ TASKS = {f"{task}_{data}": ["--demos", str(DEMOS_ROOT / f"mg_{task}" / name)]
 
 if __name__ == "__main__":
     sweep("bc.py", VARIANTS, TASKS, description=__doc__.splitlines()[0], default_seeds=(0, 1),
-          default_variants=["chunk"])
+          default_variants=["chunk"], step_label="gradient steps")

@@ -51,7 +51,8 @@ def auc(steps: np.ndarray, values: np.ndarray) -> float:
     return float(np.trapezoid(values, steps) / (steps[-1] - steps[0])) if len(steps) > 1 else float(values[0])
 
 
-def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "success_rate") -> dict:
+def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "success_rate",
+              step_label: str = "env steps") -> dict:
     """Table rows per variant and the curves figure, for ``metric`` (an eval_history key: success_rate or return_mean)."""
     import matplotlib
 
@@ -85,7 +86,7 @@ def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "s
         ax_s.fill_between(steps, vals.min(0), vals.max(0), color=line.get_color(), alpha=0.2)
         ax_t.plot(np.nanmean(wall, 0) / 60, vals.mean(0), label=variant, color=line.get_color())
     ylim = (-0.02, 1.02) if is_rate else None
-    ax_s.set(xlabel="env steps", ylabel=label, ylim=ylim, title=f"{out.name}: mean, min-max over {len(seeds)} seeds")
+    ax_s.set(xlabel=step_label, ylabel=label, ylim=ylim, title=f"{out.name}: mean, min-max over {len(seeds)} seeds")
     ax_t.set(xlabel="wall-clock (min, 1 thread per run)", ylabel=label, ylim=ylim)
     ax_s.legend()
     fig.tight_layout()
@@ -111,11 +112,11 @@ def summarise(out: Path, variants: list[str], seeds: list[int], metric: str = "s
 
 def sweep(recipe: str, variants: dict[str, list[str]], tasks: dict[str, list[str]], *, description: str,
           metrics: dict[str, str] | None = None, default_seeds: tuple[int, ...] = (0, 1, 2), argv=None,
-          default_variants: list[str] | None = None) -> dict:
+          default_variants: list[str] | None = None, step_label: str = "env steps") -> dict:
     """Parse ``--task --variants --seeds --jobs --out [-- recipe flags]``, run what is missing, summarise.
 
     ``metrics``: the eval_history key each task is judged by (default ``success_rate``);
-    ``default_variants``: what runs without ``--variants`` (default: all).
+    ``default_variants``: what runs without ``--variants`` (default: all); ``step_label``: the curves' x axis.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     extra = argv[argv.index("--") + 1:] if "--" in argv else []
@@ -132,6 +133,6 @@ def sweep(recipe: str, variants: dict[str, list[str]], tasks: dict[str, list[str
     jobs = [(v, s) for s in args.seeds for v in args.variants]
     with ThreadPoolExecutor(args.jobs) as pool:
         list(pool.map(lambda job: run_one(recipe, variants, out, job[0], job[1], tasks[args.task], extra), jobs))
-    result = summarise(out, args.variants, args.seeds, (metrics or {}).get(args.task, "success_rate"))
+    result = summarise(out, args.variants, args.seeds, (metrics or {}).get(args.task, "success_rate"), step_label)
     print(json.dumps(result, indent=2))
     return result

@@ -163,7 +163,11 @@ def _reach_demos(n=50):
     return env, collect_demos(env, make_expert(env), n)
 
 
-@pytest.mark.parametrize("model", ["chunk", "act", "diffusion"])
+#: per family: (width, layers, batch, lr, steps) that learn the task in seconds on a CPU core
+LEARN = {"chunk": (128, 2, 128, 2e-3, 600), "act": (64, 2, 32, 1e-3, 300), "diffusion": (128, 2, 128, 2e-3, 600)}
+
+
+@pytest.mark.parametrize("model", sorted(LEARN))
 def test_chunked_learners_beat_a_random_policy_on_reaching(model):
     """50 expert demos of zoo:reach-2dof, 3 cm target (random: ~10 % of episodes); a few hundred steps."""
     from robozoo.collectors import evaluate
@@ -171,10 +175,11 @@ def test_chunked_learners_beat_a_random_policy_on_reaching(model):
 
     torch.manual_seed(0)
     env, demos = _reach_demos()
-    learner = make_learner(model, demos, device=torch.device("cpu"), obs_index=None, hidden=128, layers=2,
-                           batch_size=128, n_obs=2, horizon=4, execute=2, ddim_steps=8)
-    updater = Updater(learner.loss, utd_ratio=1, lr=2e-3, lr_schedule=cosine_with_warmup(600, 50))
-    for _ in range(600):
+    hidden, layers, batch, lr, steps = LEARN[model]
+    learner = make_learner(model, demos, device=torch.device("cpu"), obs_index=None, hidden=hidden, layers=layers,
+                           batch_size=batch, n_obs=2, horizon=4, execute=2, ddim_steps=8)
+    updater = Updater(learner.loss, utd_ratio=1, lr=lr, lr_schedule=cosine_with_warmup(steps, 50))
+    for _ in range(steps):
         updater.critic_step(learner.sample())
     result = evaluate(history_env(env, learner.n_obs), learner.policy(learner.network), 30)
     assert result["success_rate"] >= 0.3, result
@@ -190,9 +195,11 @@ def _reach_file(tmp_path, n=8):
     return write_demos(tmp_path / "d.hdf5", collect_demos(env, make_expert(env), n), env.dataset_meta())
 
 
-def _bc(*args, timeout=300):
-    return subprocess.run([sys.executable, str(ROOT / "recipes" / "bc.py"), *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout)
+def _bc(**options):
+    """``recipes/bc.py``'s ``main`` in this process (what its CLI calls), with ``--smoke``."""
+    from robozoo.recipes.bc import Config, main
+
+    return main(Config(smoke=True, **{k: str(v) if isinstance(v, Path) else v for k, v in options.items()}))
 
 
 def test_updater_state_carries_the_lr_schedule_and_ema_exactly():
@@ -226,12 +233,11 @@ def test_updater_state_carries_the_lr_schedule_and_ema_exactly():
 
 def test_a_resumed_chunk_run_matches_the_uninterrupted_one(tmp_path):
     path = _reach_file(tmp_path)
-    common = ["--smoke", "--demos", path, "--model", "chunk", "--eval-every", 100, "--ema", 0.9, "--lr-schedule",
-              "constant"]
-    assert _bc(*common, "--steps", 200, "--out", tmp_path / "whole").returncode == 0
-    assert _bc(*common, "--steps", 100, "--out", tmp_path / "part").returncode == 0
-    proc = _bc(*common, "--steps", 200, "--out", tmp_path / "part", "--resume")
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    common = dict(demos=path, model="chunk", eval_every=100, ema=0.9, lr_schedule="constant")
+    _bc(**common, steps=200, out=tmp_path / "whole")
+    _bc(**common, steps=100, out=tmp_path / "part")
+    with pytest.warns(UserWarning, match="changed options"):
+        _bc(**common, steps=200, out=tmp_path / "part", resume=True)
     whole, part = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("whole", "part"))
     assert [h["success_rate"] for h in whole["eval_history"]] == [h["success_rate"] for h in part["eval_history"]]
     a = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=False)["state"]["actor"]
@@ -242,17 +248,28 @@ def test_a_resumed_chunk_run_matches_the_uninterrupted_one(tmp_path):
 def test_bc_recipe_refuses_bad_input_with_the_fix_and_writes_nothing_over(tmp_path):
     path = _reach_file(tmp_path)
     out = tmp_path / "run"
-    assert _bc("--smoke", "--demos", path, "--model", "chunk", "--out", out).returncode == 0
+    _bc(demos=path, model="chunk", out=out)
     before = (out / "checkpoint.pt").read_bytes()
-    proc = _bc("--smoke", "--demos", path, "--model", "diffusion", "--out", out, "--resume")
-    assert proc.returncode != 0 and "holds a 'chunk' policy, not 'diffusion'" in proc.stderr and "--model chunk" in proc.stderr
+    with pytest.raises(ValueError, match=r"holds a 'chunk' policy, not 'diffusion'; pass --model chunk"):
+        _bc(demos=path, model="diffusion", out=out, resume=True)
     assert (out / "checkpoint.pt").read_bytes() == before
-    proc = _bc("--smoke", "--demos", path, "--model", "chunk", "--chunk", 500, "--out", tmp_path / "long")
-    assert proc.returncode != 0 and "longer than every episode" in proc.stderr
+    with pytest.raises(SystemExit, match="longer than every episode"):
+        _bc(demos=path, model="chunk", chunk=500, out=tmp_path / "long")
+    with pytest.raises(SystemExit, match="--preset mimicgen trains --model bc_rnn, not 'chunk'"):
+        _bc(demos=path, model="chunk", preset="mimicgen", out=tmp_path / "preset")
     if not torch.cuda.is_available():
-        proc = _bc("--smoke", "--demos", path, "--device", "cuda", "--out", tmp_path / "gpu")
-        assert proc.returncode != 0 and "no CUDA device" in proc.stderr and "--device cpu" in proc.stderr
+        with pytest.raises(SystemExit, match=r"no CUDA device.*pass --device cpu"):
+            _bc(demos=path, device="cuda", out=tmp_path / "gpu")
         assert not (tmp_path / "gpu").exists()
+
+
+def test_presets_and_family_defaults_fill_only_the_options_left_unset():
+    from robozoo.recipes.bc import Config, resolve
+
+    cfg = resolve(Config(preset="mimicgen", lr=3e-4))
+    assert (cfg.hidden, cfg.gmm_modes, cfg.lr, cfg.batch_size, cfg.lr_schedule) == (400, 5, 3e-4, 100, "constant")
+    chunk = resolve(Config(model="chunk", lr_schedule="constant", execute=8))
+    assert (chunk.hidden, chunk.layers, chunk.lr_schedule, chunk.execute, chunk.lr) == (512, 3, "constant", 8, 1e-3)
 
 
 def test_demos_of_another_action_width_are_refused_naming_both():
