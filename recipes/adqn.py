@@ -111,7 +111,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
         lambda_l2=cfg.lambda_l2, reward_scale=cfg.reward_scale, lambda_nstep=cfg.lambda_nstep if cfg.n_step > 0 else 0.0,
         loss_function=cfg.loss_function, margin_over=cfg.margin_over)
     updater = Updater(loss, utd_ratio=1, tau=cfg.tau, target_update_period=cfg.target_update_period, lr=cfg.lr,
-                      compile=cfg.compile)  # θ' ← (1 − τ) θ' + τ θ every C critic steps (τ = 1: DQN's hard copy)
+                      compile=cfg.compile, device=cfg.device)  # θ' ← (1 − τ) θ' + τ θ every C steps (τ = 1: DQN)
     return policy, loss, updater
 
 
@@ -121,7 +121,7 @@ def make_buffers(cfg: Config, demos):
     def buffer(data):
         return make_prioritized_buffer(cfg.buffer_size, data, alpha=cfg.alpha if cfg.priority else 0.0, beta0=cfg.beta0,
                                        beta_steps=cfg.total_env_steps + cfg.pretrain_steps, demo_bonus=cfg.demo_bonus,
-                                       batch_size=cfg.batch_size, demo_share=cfg.demo_share)
+                                       batch_size=cfg.batch_size, demo_share=cfg.demo_share, device=cfg.device)
     demo_buffer = buffer(demos) if demos is not None else None
     online = demo_buffer if (demo_buffer is not None and cfg.keep_demos and not cfg.bc) else buffer(None)
     return demo_buffer, online, (demo_buffer if cfg.bc else online)

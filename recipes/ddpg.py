@@ -125,7 +125,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
     reward_scale = cfg.reward_scale if cfg.reward_scale is not None else (0.01 if cfg.env == Config.env else 1.0)
     loss = DDPGLoss(actor, critic, gamma=cfg.gamma, lambda_bc=cfg.lambda_bc, q_filter=cfg.q_filter,
                     reward_scale=reward_scale, nstep=cfg.n_step > 0, target_range=target_range(cfg, reward_scale))
-    return actor, policy, loss, Updater(loss, utd_ratio=1, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile)
+    return actor, policy, loss, Updater(loss, utd_ratio=1, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile, device=cfg.device)
 
 
 def main(cfg: Config) -> dict:
@@ -137,9 +137,9 @@ def main(cfg: Config) -> dict:
     run = OffPolicyRun(cfg, lambda **extra: make_env(cfg.env, **options, **extra), n_step=cfg.n_step)
     if cfg.noise == "ou":  # the OU process restarts at every episode start, which InitTracker marks (is_init)
         run.env = TransformedEnv(run.env, InitTracker())
-    offline = make_offline_buffer(run.demos, batch_size=cfg.batch_size) if run.demos is not None else None
+    offline = make_offline_buffer(run.demos, batch_size=cfg.batch_size, device=run.device) if run.demos is not None else None
     actor, policy, loss, updater = make_agent(cfg, run.env, run.obs_stats)
-    online = make_online_buffer(cfg.total_env_steps)
+    online = make_online_buffer(cfg.total_env_steps, device=run.device)
     relabel = nair_extras(cfg, run, online, options)
     sampler = SymmetricSampler(offline, online, batch_size=cfg.batch_size, online_relabel=relabel,
                                offline_ratio=cfg.offline_ratio if offline is not None else 0.0)

@@ -108,7 +108,7 @@ def make_agent(cfg: Config, env, obs_stats=None):
     loss = RLPDLoss(actor, critic, num_min_qs=cfg.num_min_qs, gamma=cfg.gamma, backup_entropy=cfg.backup_entropy,
                     alpha_init=cfg.init_temperature, reward_scale=cfg.reward_scale, target_entropy=cfg.target_entropy,
                     reward_bias=(-1.0 if cfg.sparse else 0.0) if cfg.reward_bias is None else cfg.reward_bias)
-    return actor, loss, Updater(loss, utd_ratio=cfg.utd_ratio, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile)
+    return actor, loss, Updater(loss, utd_ratio=cfg.utd_ratio, tau=cfg.tau, lr=cfg.lr, compile=cfg.compile, device=cfg.device)
 
 
 def make_sampler(cfg: Config, offline, online):
@@ -124,9 +124,9 @@ def main(cfg: Config) -> dict:
     """Train; returns the summary (also in ``DIR/summary.json``)."""
     cfg = apply_smoke(cfg, SMOKE)  # the smoke budget, except where a flag was given explicitly
     run = OffPolicyRun(cfg, lambda **options: make_task(cfg, **options))
-    offline = make_offline_buffer(run.demos, batch_size=cfg.batch_size) if run.demos is not None else None
+    offline = make_offline_buffer(run.demos, batch_size=cfg.batch_size, device=run.device) if run.demos is not None else None
     actor, loss, updater = make_agent(cfg, run.env, run.obs_stats)
-    online = make_online_buffer(cfg.total_env_steps + run.num_demo_transitions)
+    online = make_online_buffer(cfg.total_env_steps + run.num_demo_transitions, device=run.device)
     return run.train("RLPD", actor, updater, make_sampler(cfg, offline, online), online,
                      summary={"demos": str(run.demo_path)})
 

@@ -151,8 +151,8 @@ def train_imitation(learner: Learner, updater: Updater, env: EnvBase, run: RunOu
 
     Each evaluation runs ``eval_episodes`` episodes (an episode ends at its first success, as
     robomimic's rollouts) with the EMA weights when the Updater keeps them, from seeds fixed
-    per evaluation (a resumed run evaluates the same episodes). ``run.env_steps`` counts
-    gradient steps here.
+    per evaluation (a resumed run evaluates the same episodes). ``run.env_steps`` (and each
+    evaluation's ``env_steps``) counts gradient steps here.
 
     Returns:
         the summary: ``success_rate`` (the last evaluation), ``best_success_rate`` / ``best_step``
@@ -182,7 +182,7 @@ def train_imitation(learner: Learner, updater: Updater, env: EnvBase, run: RunOu
         policy = learner.policy(updater.ema.module if updater.ema is not None else learner.network)
         env.set_seed(seed + 1 + len(history))
         result = evaluate(env, policy, eval_episodes, stop_on_success=not env.batch_size)
-        history.append({"step": run.env_steps, "env_steps": run.env_steps, "success_rate": result["success_rate"],
+        history.append({"env_steps": run.env_steps, "success_rate": result["success_rate"],
                         "eval_s": result["wall_s"], "train_s": train_s, "wall_s": run.wall_s})
         run.log({"loss/bc": float(metrics["loss/critic"]), "eval/success_rate": result["success_rate"],
                  "train/lr": updater.critic_optimizer.param_groups[0]["lr"]}, run.env_steps)
@@ -190,6 +190,6 @@ def train_imitation(learner: Learner, updater: Updater, env: EnvBase, run: RunOu
                              "history": history, "rng": global_rng_state(), "train_s": train_s}, run.env_steps)
     best = max(history, key=lambda h: h["success_rate"])
     return {"success_rate": history[-1]["success_rate"], "best_success_rate": best["success_rate"],
-            "best_step": best["step"], "num_evaluations": len(history), "eval_episodes": eval_episodes,
+            "best_step": best["env_steps"], "num_evaluations": len(history), "eval_episodes": eval_episodes,
             "eval_history": history, "model": learner.model, "train_s": train_s,
             "steps_per_s": run.env_steps / train_s if train_s else None}

@@ -17,18 +17,40 @@ from typing import Callable, Literal
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.data import ReplayBuffer
 from torchrl.envs import EnvBase
 
 from ..collectors import observation_stats, prior_demos
-from ..common import RunConfig, RunOutputs, seed_everything
+from ..common import RunConfig, RunOutputs, resolve_device, seed_everything
 from ..replay import episodes_to_transitions
 from ..replay.nstep import NStepWriter, add_nstep
 from .collection import Collection
 from .off_policy import Trainer
 from .update import Updater, tune_malloc
 
-__all__ = ["OffPolicyConfig", "OffPolicyRun"]
+__all__ = ["OffPolicyConfig", "OffPolicyRun", "DevicePolicy"]
+
+
+class DevicePolicy(TensorDictModuleBase):
+    """``policy`` run on ``device`` for an env whose TensorDicts live elsewhere (the CPU): its ``in_keys`` go
+    over, its ``out_keys`` come back.
+
+    >>> from tensordict import TensorDict
+    >>> from tensordict.nn import TensorDictModule
+    >>> p = DevicePolicy(TensorDictModule(torch.nn.Linear(2, 1), ["observation"], ["action"]), "cpu")
+    >>> p(TensorDict(observation=torch.ones(3, 2), batch_size=[3]))["action"].shape
+    torch.Size([3, 1])
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, device: torch.device | str):
+        super().__init__()
+        self.policy, self.device = policy, torch.device(device)
+        self.in_keys, self.out_keys = list(policy.in_keys), list(policy.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self.policy(tensordict.select(*self.in_keys, strict=False).to(self.device))
+        return tensordict.update(out.select(*self.out_keys, strict=False).to(tensordict.device or "cpu"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +100,8 @@ class OffPolicyConfig(RunConfig):
     """env steps per worker per collected batch (the policy the workers act with is at most one batch old)"""
     ray_address: str | None = None
     """an existing Ray cluster for --collector ray (default: a local Ray with --workers CPUs)"""
+    device: str = "cpu"
+    """where the networks, buffers and minibatches live: cpu or cuda (envs step on the CPU)"""
 
 
 class OffPolicyRun:
@@ -103,6 +127,10 @@ class OffPolicyRun:
 
     def __init__(self, cfg: OffPolicyConfig, make_task: Callable[..., EnvBase], *, n_step: int = 0) -> None:
         self.cfg, self.n_step, self.make_task = cfg, n_step, make_task
+        self.device = resolve_device(cfg.device)  # before the run folder: a missing GPU writes nothing
+        if self.device.type != "cpu" and cfg.collector != "local":
+            raise ValueError(f"--device {cfg.device} trains with --collector local (the workers act on CPU copies of the "
+                             "policy); pass --collector local, or --device cpu")
         seed_everything(cfg.seed)
         torch.set_num_threads(cfg.torch_threads)
         tune_malloc()
@@ -148,6 +176,8 @@ class OffPolicyRun:
             ``demo_transitions``, ``eval_history`` and ``summary``'s entries.
         """
         cfg = self.cfg
+        if self.device.type != "cpu":  # the env's TensorDicts stay on the CPU; the networks read and write across
+            policy, eval_policy = DevicePolicy(policy, self.device), DevicePolicy(eval_policy or policy, self.device)
         trainer = Trainer.from_config(cfg, self.env, policy, updater, sampler, online, self.run, eval_env=self.eval_env,
                                       eval_policy=eval_policy, writer=self.nstep_writer(), eval_seed=cfg.seed + 1,
                                       **trainer_options)

@@ -164,6 +164,8 @@ class Updater:
             (e.g. :func:`cosine_with_warmup`), through ``LambdaLR``.
         ema_decay: keep :attr:`ema`, an exponential moving average of the critic part's network
             (:func:`make_ema`; Diffusion Policy evaluates its EMA weights), updated after every critic step.
+        device: move the loss module (its networks and targets) there first, so the optimisers and
+            the Polyak step hold that device's tensors (None: leave it where it is).
 
     :meth:`step` returns detached 0-d tensors keyed ``loss/critic``, ``loss/actor``,
     ``loss/alpha`` and ``train/<other scalar>`` (e.g. ``train/alpha``, ``train/entropy``,
@@ -187,7 +189,7 @@ class Updater:
                  target_update_period: int = 1, check_finite: bool = True,
                  on_critic_step: Callable[[TensorDictBase, TensorDictBase], None] | None = None,
                  weight_decay: float = 0.0, lr_schedule: Callable[[int], float] | None = None,
-                 ema_decay: float | None = None) -> None:
+                 ema_decay: float | None = None, device: torch.device | str | None = None) -> None:
         if not isinstance(loss_module, RobozooLoss):
             raise TypeError(f"Updater: {type(loss_module).__name__} is not a robozoo.agents.RobozooLoss; subclass it and "
                             "define critic_loss (and actor_loss / alpha_loss), see robozoo.agents.loss")
@@ -200,6 +202,8 @@ class Updater:
         self.target_update_period, self.on_critic_step = target_update_period, on_critic_step
         self.check_finite = check_finite
         self.num_steps, self.num_critic_steps = 0, 0
+        if device is not None:
+            loss_module.to(device)
         groups = loss_module.parameter_groups()
         if not groups["critic"]:
             raise ValueError(f"Updater: {type(loss_module).__name__} has no trainable critic parameters")
