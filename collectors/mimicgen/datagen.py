@@ -394,7 +394,7 @@ def generate(
                 for f in list(running):  # the pool went down with them: resubmit everything in flight
                     lost.append(running.pop(f))
                 stats["chunks_rerun"] = stats.get("chunks_rerun", 0) + len(lost)
-                for chunk in lost:
+                for chunk in sorted(lost):  # in chunk order, whichever future reported the failure first
                     send(chunk)
             _fill_stats(stats, good, lengths, env_steps, time.perf_counter() - t0)
             if progress is not None:
