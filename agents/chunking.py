@@ -34,6 +34,7 @@ from torchrl.modules import DiffusionActor, MultiStepActorWrapper
 from torchrl.objectives import BCLoss as TorchRLBCLoss
 from torchrl.objectives import DiffusionBCLoss
 
+from .bc import _ObsSelect
 from .loss import RobozooLoss
 from .networks import ObservationNormalizer
 
@@ -50,24 +51,21 @@ PAD_KEY = "action_is_pad"
 
 
 class _History(nn.Module):
-    """``[.., n_obs·D] -> [.., n_obs·D']``: each frame standardised, then the entries the policy reads."""
+    """``[.., n_obs·D] -> [.., n_obs·D']``: each frame standardised, then the entries the policy reads
+    (:class:`~robozoo.agents.bc._ObsSelect`, as the BC actors pick robomimic's ``obs_keys``)."""
 
     def __init__(self, obs_dim: int, n_obs: int, obs_index: Sequence[int] | None, obs_stats):
         super().__init__()
         self.obs_dim, self.n_obs = obs_dim, n_obs
         self.norm = ObservationNormalizer(*obs_stats) if obs_stats is not None else nn.Identity()
-        index = torch.arange(obs_dim) if obs_index is None else torch.as_tensor(list(obs_index), dtype=torch.long)
-        if index.numel() == 0 or int(index.min()) < 0 or int(index.max()) >= obs_dim:
-            raise ValueError(f"obs_index must pick at least one of the {obs_dim} observation entries, got {index.tolist()}")
-        self.register_buffer("obs_index", index, persistent=False)
-        self.out_dim = n_obs * index.numel()
+        self.select = _ObsSelect(obs_dim, obs_index)
+        self.out_dim = n_obs * self.select.in_dim
 
     def forward(self, history: Tensor) -> Tensor:
         if history.shape[-1] != self.n_obs * self.obs_dim:
             raise ValueError(f"the policy reads {self.n_obs} frames of {self.obs_dim} entries ({self.n_obs * self.obs_dim}), "
                              f"got {history.shape[-1]}; build the history with n_obs={self.n_obs}")
-        frames = self.norm(history.unflatten(-1, (self.n_obs, self.obs_dim)))
-        return frames[..., self.obs_index].flatten(-2)
+        return self.select(self.norm(history.unflatten(-1, (self.n_obs, self.obs_dim)))).flatten(-2)
 
 
 def _mlp(sizes: Sequence[int], act: type[nn.Module] = nn.ReLU) -> list[nn.Module]:

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -299,6 +300,8 @@ def test_learners_train_and_act_on_cuda(model):
     assert td["action"].device.type == "cpu" and td["action"].shape == env.action_spec.shape
 
 
+@pytest.mark.skipif(not os.environ.get("ROBOZOO_SLOW_TESTS"),
+                    reason="robomimic's 2 x 400 BC-RNN and every learner, ~30 s; set ROBOZOO_SLOW_TESTS=1 (make test's 10 minutes)")
 def test_bc_update_benchmark_prints_every_learners_rate_beside_robomimics():
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bc_update.py"), "--rounds", "1", "--steps", "1"],
                           capture_output=True, text=True, timeout=600)
