@@ -11,8 +11,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from robozoo.agents.chunking import (ChunkActor, ChunkBCLoss, ChunkDenoiser, ChunkPolicy, DDIMPolicy, TemporalEnsemble,
-                                     ddim_sample, diffusion_betas, make_diffusion_actor, temporal_weights)
+from robozoo.agents.chunking import (ChunkActor, ChunkBCLoss, ChunkPolicy, TemporalEnsemble, ddim_sample,
+                                     diffusion_betas, temporal_weights)
 from robozoo.replay.chunks import chunk_episode, make_chunk_buffer
 from robozoo.trainers import Updater
 from robozoo.trainers.update import cosine_with_warmup
@@ -132,7 +132,6 @@ def test_diffusion_betas_keep_ddpms_final_alpha_bar():
 
 
 def test_receding_horizon_policy_runs_execute_actions_per_prediction_batched_and_unbatched():
-    from torchrl.envs import Compose, InitTracker, TransformedEnv
     from robozoo.envs import make_env
     from robozoo.trainers.imitation import history_env
 
