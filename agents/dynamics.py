@@ -438,15 +438,19 @@ class NNDynamics(LearnedDynamics):
         steps: Adam steps; batch_size: minibatch per member; lr, weight_decay: Adam's.
         bootstrap: resample the data per member (only with ``E > 1``).
         input_dims: see :class:`LearnedDynamics`.
-        seed: initialisation, bootstraps and minibatches.
+        seed: initialisation, bootstraps and minibatches (drawn on the CPU: the same fit on every device).
+        device: where the MLPs train and predict (``"cuda"``: a GPU); inputs and outputs stay on
+            the caller's device, so a CPU planner can query a GPU model.
     """
 
     name = "nn"
 
     def __init__(self, *, hidden: Sequence[int] = (200, 200), ensemble_size: int = 1, probabilistic: bool = False,
                  steps: int = 2000, batch_size: int = 256, lr: float = 1e-3, weight_decay: float = 1e-5,
-                 bootstrap: bool = True, input_dims: Sequence[int] | None = None, seed: int = 0) -> None:
+                 bootstrap: bool = True, input_dims: Sequence[int] | None = None, seed: int = 0,
+                 device: str | torch.device = "cpu") -> None:
         super().__init__(input_dims=input_dims)
+        self.device = torch.device(device)
         if ensemble_size < 1 or steps < 0 or batch_size < 1:
             raise ValueError(f"NNDynamics: ensemble_size and batch_size must be >= 1, steps >= 0; got "
                              f"{ensemble_size}, {batch_size}, {steps}")
@@ -473,10 +477,12 @@ class NNDynamics(LearnedDynamics):
         with torch.random.fork_rng():
             torch.manual_seed(self.seed)
             sizes = [x.shape[-1], *self.hidden, y.shape[-1] * (2 if self.probabilistic else 1)]
-            self.layers = nn.ModuleList(EnsembleLinear(self.E, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
+            layers = nn.ModuleList(EnsembleLinear(self.E, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
+        self.layers = layers.to(self.device)  # the standardisation buffers stay on the CPU
         if self.probabilistic:
-            self.max_logvar = nn.Parameter(torch.full((y.shape[-1],), 0.5))
-            self.min_logvar = nn.Parameter(torch.full((y.shape[-1],), -10.0))
+            self.max_logvar = nn.Parameter(torch.full((y.shape[-1],), 0.5, device=self.device))
+            self.min_logvar = nn.Parameter(torch.full((y.shape[-1],), -10.0, device=self.device))
+        x, y = x.to(self.device), y.to(self.device)
         n = len(x)
         boot = (torch.randint(n, (self.E, n), generator=g) if self.E > 1 and self.bootstrap
                 else torch.arange(n).expand(self.E, n))
@@ -484,8 +490,8 @@ class NNDynamics(LearnedDynamics):
         self.train()
         self.fit_losses = []
         for _ in range(self.steps):
-            idx = boot.gather(1, torch.randint(n, (self.E, min(self.batch_size, n)), generator=g))  # [E, B]
-            mean, logvar = self._net(x[idx])
+            idx = boot.gather(1, torch.randint(n, (self.E, min(self.batch_size, n)), generator=g)).to(self.device)
+            mean, logvar = self._net(x[idx])  # idx: [E, B]
             target = y[idx]
             if logvar is None:
                 loss = (mean - target).square().mean()
@@ -499,14 +505,14 @@ class NNDynamics(LearnedDynamics):
         self.eval()
 
     def _predict(self, x: Tensor, with_std: bool) -> tuple[Tensor, Tensor | None]:
-        mean, logvar = self._net(x)  # [E, M, D']
+        mean, logvar = self._net(x.to(self.device))  # [E, M, D']
         mu = mean.mean(0)
         if not with_std or (self.E == 1 and logvar is None):
-            return mu, None
+            return mu.to(x.device), None
         var = mean.var(0, unbiased=False) if self.E > 1 else torch.zeros_like(mu)
         if logvar is not None:
             var = var + logvar.exp().mean(0)
-        return mu, var.sqrt()
+        return mu.to(x.device), var.sqrt().to(x.device)
 
 
 # -- support vector regression ---------------------------------------------------------------------

@@ -4,10 +4,9 @@ distilled into an actor network (MBRL+AN), compared with analytic IK.
     python recipes/mbrl_arm.py [--task|--env zoo:reach-2dof|twin:braccio] [--camera sim|none] [--model gp|nn|svr|kinematics|ik]
         [--planner cmaes|cem|mppi] [--distill] [--noise 0.1] [--seed N] [--smoke] [--out DIR]
 
-Random warm-up transitions → fit → plan / act / refit (:func:`robozoo.trainers.model_based_online`)
-→ the final model plans on fresh test targets; ``--distill`` then evaluates an actor regressed on
-the planner's choices. ``--model ik`` is analytic IK, ``--model kinematics`` the ideal model. The
-thesis' whole study: ``benchmarks/mbrl_study.py``.
+Random warm-up transitions → fit → plan / act / refit (:func:`robozoo.trainers.model_based_online`) → the final
+model plans on fresh test targets; ``--distill`` then evaluates an actor regressed on the planner's choices.
+``--model ik`` is analytic IK, ``--model kinematics`` the ideal model. The study: ``benchmarks/mbrl_study.py``.
 """
 
 from __future__ import annotations
@@ -25,7 +24,7 @@ from torchrl.envs import InitTracker, TransformedEnv
 from robozoo.agents import ArmSearch, DynamicsModelEnv, make_arm_planner
 from robozoo.agents.dynamics import make_arm_dynamics, random_transitions
 from robozoo.collectors import evaluate, make_ik_baseline
-from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, seed_everything
+from robozoo.common import RunConfig, RunOutputs, apply_smoke, parse_config, resolve_device, seed_everything
 from robozoo.envs import make_env
 from robozoo.trainers import (TimedPolicy, collect_planner_dataset, distill_actor, log_and_checkpoint,
                               model_based_online, model_rows)
@@ -75,12 +74,13 @@ class Config(RunConfig):
     """Adam steps of the actor regression"""
     torch_threads: int = 1
     """intra-op threads"""
+    device: str = "cpu"
+    """where --model nn and the --distill actor train (cuda: a GPU); the gp and svr fit on the CPU, the envs step there"""
     out: str = "runs/mbrl_arm"
 
 
 #: What --smoke changes (fields left at their defaults): seconds, on the 2-DoF arm (tests/test_mbrl_recipe.py).
-SMOKE = dict(warmup=200, train_episodes=10, refit_every=400, gp_iterations=20, eval_episodes=10, distill_episodes=10,
-             distill_steps=500)
+SMOKE = dict(warmup=200, train_episodes=10, refit_every=400, gp_iterations=20, eval_episodes=10, distill_episodes=10, distill_steps=500)
 
 
 def env_options(cfg: Config) -> dict:
@@ -91,21 +91,22 @@ def env_options(cfg: Config) -> dict:
 
 def make_model(cfg: Config, env):
     """The dynamics model on the joints and the action (:func:`robozoo.agents.dynamics.make_arm_dynamics`)."""
-    options = {"gp": {"iterations": cfg.gp_iterations, "seed": cfg.seed}, "svr": {}}.get(cfg.model, {"seed": cfg.seed})
-    return make_arm_dynamics(cfg.model, env.arm, env.max_delta, learned_fk=cfg.learned_fk,
-                             joint_limits=cfg.joint_limits, **options)
+    options = {"gp": {"iterations": cfg.gp_iterations, "seed": cfg.seed}, "svr": {}, "kinematics": {}}.get(
+        cfg.model, {"seed": cfg.seed, "device": resolve_device(cfg.device)})  # nn
+    return make_arm_dynamics(cfg.model, env.arm, env.max_delta, learned_fk=cfg.learned_fk, joint_limits=cfg.joint_limits, **options)
 
 
 def run(cfg: Config) -> dict:
     """One run: returns (and writes to ``DIR/summary.json``) success rate, fit and planning times. Checkpointed at
     each online refit; ``--resume`` continues exactly (:func:`robozoo.trainers.model_based_online`)."""
-    out = RunOutputs(cfg.out, cfg, total_env_steps=cfg.warmup + 50 * cfg.train_episodes, logger=cfg.logger,
-                     resume=cfg.resume)
+    if resolve_device(cfg.device).type != "cpu" and not (cfg.model == "nn" or cfg.distill):  # before the run folder
+        raise ValueError(f"--device {cfg.device} trains --model nn and the --distill actor; --model {cfg.model} fits on "
+                         "the CPU: pass --device cpu, or --model nn, or --distill")
+    out = RunOutputs(cfg.out, cfg, total_env_steps=cfg.warmup + 50 * cfg.train_episodes, logger=cfg.logger, resume=cfg.resume)
     resume = out.load_checkpoint()
     seed_everything(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    # InitTracker: a held-action policy plans afresh at every episode start
-    env, eval_env = (TransformedEnv(make_env(cfg.task, **env_options(cfg)), InitTracker()) for _ in range(2))
+    env, eval_env = (TransformedEnv(make_env(cfg.task, **env_options(cfg)), InitTracker()) for _ in range(2))  # re-plan at resets
     env.set_seed(cfg.seed), eval_env.set_seed(cfg.seed + 1)
     result: dict = {"task": cfg.task, "model": cfg.model, "planner": cfg.search.planner, "distill": cfg.distill,
                     "noise": cfg.noise, "seed": cfg.seed, "fit_s": 0.0}
@@ -131,11 +132,10 @@ def run(cfg: Config) -> dict:
     if cfg.distill:
         t0 = time.perf_counter()
         dataset = collect_planner_dataset(env, planner, cfg.distill_episodes, reset_states=cfg.distill_resets, acting=acting)
-        fitted = distill_actor(dataset, steps=cfg.distill_steps, seed=cfg.seed)
+        fitted = distill_actor(dataset, steps=cfg.distill_steps, seed=cfg.seed, device=resolve_device(cfg.device))
         res = evaluate(eval_env, actor := TimedPolicy(fitted.actor), cfg.eval_episodes)
-        result.update(planner_success_rate=result["success_rate"], success_rate=res["success_rate"],
-                      length_mean=res["length_mean"], distill_s=time.perf_counter() - t0, distill_pairs=len(dataset),
-                      actor_ms_per_action=actor.ms_per_action, distill_val_mse=fitted.val_mse)
+        result.update(planner_success_rate=result["success_rate"], success_rate=res["success_rate"], length_mean=res["length_mean"],
+                      distill_s=time.perf_counter() - t0, distill_pairs=len(dataset), actor_ms_per_action=actor.ms_per_action, distill_val_mse=fitted.val_mse)
     return json.loads(out.finish(result)["summary"].read_text())  # + wall_s (over resumed sessions), config
 
 

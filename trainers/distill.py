@@ -100,7 +100,8 @@ def collect_planner_dataset(env: EnvBase, planner: Callable[[TensorDictBase], Te
 
 def distill_actor(dataset: TensorDictBase, *, hidden: Sequence[int] = (256, 256), steps: int = 3000,
                   batch_size: int = 256, lr: float = 1e-3, weight_decay: float = 0.0, val_fraction: float = 0.1,
-                  low: float | Tensor = -1.0, high: float | Tensor = 1.0, seed: int = 0) -> DistillResult:
+                  low: float | Tensor = -1.0, high: float | Tensor = 1.0, seed: int = 0,
+                  device: str | torch.device = "cpu") -> DistillResult:
     """Fit an :class:`ActorNetwork` to ``(observation, action)`` pairs by MSE (Adam, minibatches).
 
     Args:
@@ -109,7 +110,8 @@ def distill_actor(dataset: TensorDictBase, *, hidden: Sequence[int] = (256, 256)
         steps, batch_size, lr, weight_decay: Adam's budget and settings.
         val_fraction: share of the pairs held out for ``val_mse`` (0: none).
         low, high: the action box.
-        seed: initialisation, split and minibatches.
+        seed: initialisation, split and minibatches (drawn on the CPU: the same split on every device).
+        device: where the regression runs; the returned actor is on the CPU, beside the env it acts in.
     """
     obs, act = dataset.get("observation", None), dataset.get("action", None)
     if obs is None or act is None:
@@ -131,17 +133,20 @@ def distill_actor(dataset: TensorDictBase, *, hidden: Sequence[int] = (256, 256)
         torch.manual_seed(seed)
         net = ActorNetwork(obs.shape[-1], act.shape[-1], hidden=hidden, low=low, high=high, obs_mean=obs[train].mean(0),
                            obs_std=torch.where(std > 1e-6, std, torch.ones_like(std)))
+    device = torch.device(device)
+    net, obs, act, train_d = net.to(device), obs.to(device), act.to(device), train.to(device)
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     losses = []
     for _ in range(steps):
-        idx = train[torch.randint(len(train), (min(batch_size, len(train)),), generator=g)]
+        idx = train_d[torch.randint(len(train), (min(batch_size, len(train)),), generator=g).to(device)]
         loss = (net(obs[idx]) - act[idx]).square().mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(loss.item())
+        losses.append(loss.detach())
+    losses = torch.stack(losses).tolist() if losses else []  # one device sync, not one per step
     with torch.no_grad():
-        train_mse = float((net(obs[train]) - act[train]).square().mean())
-        val_mse = float((net(obs[val]) - act[val]).square().mean()) if n_val else None
-    net.eval()
+        train_mse = float((net(obs[train_d]) - act[train_d]).square().mean())
+        val_mse = float((net(obs[val.to(device)]) - act[val.to(device)]).square().mean()) if n_val else None
+    net = net.cpu().eval()
     return DistillResult(TensorDictModule(net, in_keys=["observation"], out_keys=["action"]), train_mse, val_mse, losses)
