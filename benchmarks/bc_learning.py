@@ -17,6 +17,7 @@ Variants (the learners; each family's defaults are ``recipes/bc.py``'s ``MODEL_D
 ``chunk_te``            the same with ACT's temporal ensembling (m = 0.01)
 ``act``                 ``--model act``: torchrl's ACTModel / ACTLoss
 ``diffusion``           ``--model diffusion``: DDPM training, 10 DDIM steps, EMA, execute 8 of 16
+``diffusion_exec1``     the same, predicting again every step (as ``chunk``)
 ``bc_rnn_mimicgen``     ``--preset mimicgen``: BC-RNN at MimicGen's low-dim settings
 ``bc_rnn``              ``--model bc_rnn``: robomimic's defaults (lr 1e-4)
 ======================  ===========================================================================
@@ -33,12 +34,12 @@ from pathlib import Path
 from learning_sweep import ROOT, sweep
 
 VARIANTS = {"chunk": ["--model", "chunk"], "chunk_exec8": ["--model", "chunk", "--execute", "8"], "chunk_te": ["--model", "chunk", "--temporal-ensemble", "0.01"],
-            "act": ["--model", "act"], "diffusion": ["--model", "diffusion"],
+            "act": ["--model", "act"], "diffusion": ["--model", "diffusion"], "diffusion_exec1": ["--model", "diffusion", "--execute", "1"],
             "bc_rnn_mimicgen": ["--preset", "mimicgen"], "bc_rnn": ["--model", "bc_rnn"]}
 DATA = {"sources": "sources.hdf5", "generated": "demo.hdf5", "demo_noise": "demo_noise.hdf5"}
 DEMOS_ROOT = Path(os.environ.get("ROBOZOO_DEMOS_ROOT", ROOT / "runs"))
 TASKS = {f"{task}_{data}": ["--demos", str(DEMOS_ROOT / f"mg_{task}" / name)]
-         for task in ("square", "stack", "can", "lift") for data, name in DATA.items()}
+         for task in ("square", "stack", "pickplacecan", "lift") for data, name in DATA.items()}
 
 if __name__ == "__main__":
     sweep("bc.py", VARIANTS, TASKS, description=__doc__.splitlines()[0], default_seeds=(0, 1),

@@ -14,13 +14,11 @@ from typing import Literal
 
 import torch
 
-from robozoo.common import (RunConfig, RunOutputs, apply_smoke, override_defaults, parse_config, resolve_device,
-                            seed_everything)
+from robozoo.common import RunConfig, RunOutputs, apply_smoke, override_defaults, parse_config, resolve_device, seed_everything
 from robozoo.envs import make_env, observation_index
 from robozoo.replay import read_demos
-from robozoo.trainers import Updater
-from robozoo.trainers.imitation import check_demos_fit_env, history_env, make_learner, train_imitation
-from robozoo.trainers.update import cosine_with_warmup
+from robozoo.trainers.imitation import check_demos_fit_env, first_demos, history_env, make_learner, train_imitation
+from robozoo.trainers.update import Updater, cosine_with_warmup
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,6 +27,8 @@ class Config(RunConfig):
 
     demos: str = ""
     """the HDF5 demo file (robomimic layout; its env_args say which env to evaluate in)"""
+    num_demos: int | None = None
+    """train on the file's first N demos (a success-vs-data curve); unset: all"""
     model: Literal["bc", "bc_rnn", "chunk", "act", "diffusion"] = "bc_rnn"
     """bc: MLP; bc_rnn: LSTM over windows (robomimic's BC-RNN); chunk: an MLP predicting --chunk actions from
     --n-obs frames; act: ACT (a CVAE transformer, torchrl's ACTModel); diffusion: Diffusion Policy (DDPM training, DDIM acting). Each family's defaults: MODEL_DEFAULTS"""
@@ -123,7 +123,7 @@ def main(cfg: Config) -> dict:
     base = make_env(args["env_name"], **options)
     try:
         device = resolve_device(cfg.device)
-        check_demos_fit_env(episodes, base, cfg.demos)
+        check_demos_fit_env(episodes := first_demos(episodes, cfg.num_demos, cfg.demos), base, cfg.demos)
         learner = make_learner(cfg.model, episodes, device=device, obs_index=observation_index(base, cfg.obs_keys),
                                hidden=cfg.hidden, layers=cfg.layers, batch_size=cfg.batch_size, gmm_modes=cfg.gmm_modes,
                                seq_len=cfg.seq_len, pad_windows=cfg.pad_windows, n_obs=cfg.n_obs, horizon=cfg.chunk,

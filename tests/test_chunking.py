@@ -257,6 +257,9 @@ def test_bc_recipe_refuses_bad_input_with_the_fix_and_writes_nothing_over(tmp_pa
         _bc(demos=path, model="chunk", chunk=500, out=tmp_path / "long")
     with pytest.raises(SystemExit, match="--preset mimicgen trains --model bc_rnn, not 'chunk'"):
         _bc(demos=path, model="chunk", preset="mimicgen", out=tmp_path / "preset")
+    with pytest.raises(SystemExit, match=r"--num-demos 999, but the file has \d+ demos; pass 1 to"):
+        _bc(demos=path, model="chunk", num_demos=999, out=tmp_path / "many")
+    assert not (tmp_path / "many").exists()
     if not torch.cuda.is_available():
         with pytest.raises(SystemExit, match=r"no CUDA device.*pass --device cpu"):
             _bc(demos=path, device="cuda", out=tmp_path / "gpu")
@@ -270,6 +273,16 @@ def test_presets_and_family_defaults_fill_only_the_options_left_unset():
     assert (cfg.hidden, cfg.gmm_modes, cfg.lr, cfg.batch_size, cfg.lr_schedule) == (400, 5, 3e-4, 100, "constant")
     chunk = resolve(Config(model="chunk", lr_schedule="constant", execute=8))
     assert (chunk.hidden, chunk.layers, chunk.lr_schedule, chunk.execute, chunk.lr) == (512, 3, "constant", 8, 1e-3)
+
+
+def test_num_demos_trains_on_the_files_first_demos():
+    from robozoo.trainers.imitation import first_demos
+
+    _, demos = _reach_demos(4)
+    first = first_demos(demos, 2, "f.hdf5")
+    assert len(first) == 2 and all(a is b for a, b in zip(first, demos)) and first_demos(demos, None, "f.hdf5") is demos
+    with pytest.raises(ValueError, match="--num-demos 0, but the file has 4 demos"):
+        first_demos(demos, 0, "f.hdf5")
 
 
 def test_demos_of_another_action_width_are_refused_naming_both():

@@ -36,7 +36,7 @@ from ..replay.chunks import demo_observation_stats, make_chunk_buffer
 from .offline import pretrain
 from .update import Updater
 
-__all__ = ["MODELS", "Learner", "make_learner", "history_env", "check_demos_fit_env", "train_imitation"]
+__all__ = ["MODELS", "Learner", "make_learner", "history_env", "check_demos_fit_env", "first_demos", "train_imitation"]
 
 #: the policy families :func:`make_learner` builds
 MODELS = ("bc", "bc_rnn", "chunk", "act", "diffusion")
@@ -83,6 +83,15 @@ def check_demos_fit_env(episodes: list[TensorDictBase], env: EnvBase, source: st
         raise ValueError(f"{source}: the demos have {act_w}-wide actions and {obs_w}-wide observations, but the env"
                          f"{where} takes {env_act}-wide actions and gives {env_obs}-wide observations; evaluate them "
                          "in the env they were recorded in (the file's env_args), or record demos in this env")
+
+
+def first_demos(episodes: list[TensorDictBase], num_demos: int | None, source: str) -> list[TensorDictBase]:
+    """The first ``num_demos`` demos in file order (all when None): the points of a success-vs-data curve
+    (generated demos are written in attempt order, so the first N are a random draw of the scenes)."""
+    if num_demos is not None and not 1 <= num_demos <= len(episodes):
+        raise ValueError(f"{source}: --num-demos {num_demos}, but the file has {len(episodes)} demos; pass 1 to "
+                         f"{len(episodes)}, or generate more")
+    return episodes if num_demos is None else episodes[:num_demos]
 
 
 def make_learner(model: str, episodes: list[TensorDictBase], *, device: torch.device, obs_index: list[int] | None,
