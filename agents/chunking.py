@@ -24,6 +24,7 @@ Every actor here is a ``TensorDictModule`` reading ``observation_history`` and w
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -141,7 +142,9 @@ class ChunkBCLoss(_ChunkLossBase):
             raise ValueError(f"ChunkBCLoss: loss_function must be 'l1' or 'l2', got {loss_function!r}")
         self.actor_network, self.check_finite = actor, check_finite
         module = TensorDictModule(actor, in_keys=[HISTORY_KEY], out_keys=["prediction"])
-        self._bc = TorchRLBCLoss(module, loss_function=loss_function)
+        with warnings.catch_warnings():  # torchrl's BCLoss does not annotate the target params it never makes
+            warnings.filterwarnings("ignore", message="The name target_actor_network_params wasn't part")
+            self._bc = TorchRLBCLoss(module, loss_function=loss_function)
         self._bc.set_keys(action="prediction", pad_mask=PAD_KEY)
 
     def critic_loss(self, td: TensorDictBase) -> TensorDictBase:
