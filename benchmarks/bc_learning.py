@@ -7,7 +7,11 @@ Every run is ``recipes/bc.py`` as a user runs it, driven by ``learning_sweep.py`
 run, one torch thread, resumable; arguments after ``--`` go to every run). A task is a demo file:
 ``<task>_<data>`` reads ``runs/mg_<task>/{sources,demo,demo_noise}.hdf5`` (``recipes/mimicgen.py
 --out runs/mg_<task>`` writes the first two; ``--method demo_noise --out runs/mg_<task>_dn`` the third,
-copied there as ``demo_noise.hdf5``); ``ROBOZOO_DEMOS_ROOT=DIR`` reads another folder of such runs.
+copied there as ``demo_noise.hdf5``), or ``runs/dmg_<task>/`` for DexMimicGen's (``recipes/dexmimicgen.py``;
+``twoarmlift``, ``twoarmhandover``, ``twoarmtransport``, ``twoarmliftdex``, ``twoarmliftgr1``); any other run
+folder ``mg_<name>`` / ``dmg_<name>`` with its sources is the task ``<name>`` (an ablation's generation:
+``--out runs/dmg_twoarmtransport_transform`` is ``twoarmtransport_transform_generated``).
+``ROBOZOO_DEMOS_ROOT=DIR`` reads another folder of such runs.
 
 Variants (the learners; each family's defaults are ``recipes/bc.py``'s ``MODEL_DEFAULTS``):
 
@@ -38,8 +42,12 @@ VARIANTS = {"chunk": ["--model", "chunk"], "chunk_exec8": ["--model", "chunk", "
             "bc_rnn_mimicgen": ["--preset", "mimicgen"], "bc_rnn": ["--model", "bc_rnn"]}
 DATA = {"sources": "sources.hdf5", "generated": "demo.hdf5", "demo_noise": "demo_noise.hdf5"}
 DEMOS_ROOT = Path(os.environ.get("ROBOZOO_DEMOS_ROOT", ROOT / "runs"))
-TASKS = {f"{task}_{data}": ["--demos", str(DEMOS_ROOT / f"mg_{task}" / name)]
-         for task in ("square", "stack", "pickplacecan", "lift") for data, name in DATA.items()}
+#: the paper tasks' run folders, and any other generation run under DEMOS_ROOT (an ablation's, a larger count's)
+RUNS = ({f"mg_{t}" for t in ("square", "stack", "pickplacecan", "lift")}
+        | {f"dmg_{t}" for t in ("twoarmlift", "twoarmhandover", "twoarmtransport", "twoarmliftdex", "twoarmliftgr1")}
+        | {p.name for p in DEMOS_ROOT.glob("*mg_*") if (p / "sources.hdf5").exists()})
+TASKS = {f"{run.split('_', 1)[1]}_{data}": ["--demos", str(DEMOS_ROOT / run / name)]
+         for run in sorted(RUNS) for data, name in DATA.items()}
 
 if __name__ == "__main__":
     sweep("bc.py", VARIANTS, TASKS, description=__doc__.splitlines()[0], default_seeds=(0, 1),
