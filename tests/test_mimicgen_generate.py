@@ -289,3 +289,19 @@ def test_a_killed_generator_leaves_no_worker_running(tmp_path):
     else:
         os.kill(worker, signal.SIGKILL)
         raise AssertionError(f"worker {worker} still running 15 s after its parent was killed")
+
+
+def test_a_chunk_that_kills_every_worker_runs_in_the_generating_process_instead_of_looping(lift_sources, tmp_path,
+                                                                                            monkeypatch):
+    """Chunk 0 kills each worker that runs it: after MAX_CHUNK_RERUNS new workers (0 here, for time) it runs in
+    the generating process, and the run ends with the counts of a run without the fault (it once looped)."""
+    from robozoo.collectors.mimicgen import datagen
+
+    monkeypatch.setattr(datagen, "MAX_CHUNK_RERUNS", 0)
+    path, _, _ = lift_sources
+    kw = dict(env_kwargs={"horizon": 150}, chunk_size=1, guarantee=False, seed=5)
+    with pytest.warns(UserWarning, match=r"a worker died .*exit codes"):
+        stats = generate(path, 2, tmp_path / "crash", task_spec("Lift"), workers=1, crash_chunks=(0,), **kw)
+    assert stats["worker_failures"] == 1 and stats["attempts"] == 2
+    clean = generate(path, 2, tmp_path / "clean", task_spec("Lift"), workers=0, **kw)
+    assert (stats["successes"], stats["env_steps"]) == (clean["successes"], clean["env_steps"])

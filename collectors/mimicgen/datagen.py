@@ -5,7 +5,8 @@ Ray (``backend="ray"``: ``ray.init(num_cpus=workers)`` locally, or an existing c
 ``ray_address``). Each worker builds its own env and reads the sources once. A chunk's
 attempts are seeded by ``(seed, chunk)``, so a run's data does not depend on which worker
 ran what, and a chunk lost with a dead worker is simply run again (and counted in
-``stats["worker_failures"]``). Results are written atomically every ``save_every``
+``stats["worker_failures"]``, with the dead workers' exit codes in ``stats["last_worker_failure"]``); one
+lost more than ``MAX_CHUNK_RERUNS`` times runs in the generating process, where it finishes or raises. Results are written atomically every ``save_every``
 successes and at the end, so an interrupted run leaves valid files.
 
 Order and resume. Finished chunks are folded into the outputs in chunk order, whatever order
@@ -21,6 +22,7 @@ import json
 import os
 import shutil
 import time
+import warnings
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -141,8 +143,12 @@ def _load(path, spec, frames=None) -> list:
 
 def _run_chunk(job: dict, chunk: int, n: int) -> list[tuple]:
     """``n`` attempts, seeded by ``(seed, chunk)``; returns (episode, success, src_inds, seconds) tuples."""
+    import multiprocessing as mp
+
     if chunk in job.get("die_on_chunks", ()):  # fault injection for tests: the worker dies mid-run
         os._exit(13)
+    if chunk in job.get("crash_chunks", ()) and mp.parent_process() is not None:  # every worker that runs it dies
+        os._exit(14)
     w = _worker_setup(job)
     env, frames, sources, spec = w["env"], w["frames"], w["sources"], job["spec"]
     rng = np.random.default_rng([job["seed"], chunk])
@@ -178,6 +184,11 @@ def _exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
+#: re-runs of a chunk in new workers before it runs in the generating process (a chunk whose worker keeps dying
+#: once looped for good; there it either finishes or raises the error the worker died of)
+MAX_CHUNK_RERUNS = 2
+
+
 class _LocalPool:
     """Chunks on a ProcessPoolExecutor (or inline with 0 workers), restarted if a worker dies."""
 
@@ -208,9 +219,12 @@ class _LocalPool:
             f.set_exception(e)
             return f
 
-    def restart(self):
+    def restart(self) -> list[int]:
+        """A new pool; returns the exit codes of the workers that died (negative: the signal that killed one)."""
+        dead = [p.exitcode for p in (getattr(self.pool, "_processes", None) or {}).values() if p.exitcode is not None]
         self.pool.shutdown(wait=False, cancel_futures=True)
         self.pool = self._new()
+        return dead
 
     def close(self):
         if self.pool is not None:
@@ -235,8 +249,8 @@ class _RayPool:
     def submit(self, fn, *args):
         return self.remote.remote(*args).future()
 
-    def restart(self):
-        pass
+    def restart(self) -> list[int]:
+        return []  # Ray restarts its own workers
 
     def close(self):
         pass
@@ -288,6 +302,7 @@ def generate(
     progress: Callable[[dict], None] | None = None,
     resume: bool = False,
     die_on_chunks: Sequence[int] = (),
+    crash_chunks: Sequence[int] = (),
 ) -> dict:
     """Generate ``num_demos`` demos from the sources in ``sources`` into folder ``out``.
 
@@ -310,6 +325,8 @@ def generate(
         progress: called with the running stats after each chunk.
         resume: continue the run in ``out`` from its chunk log (see the module docstring);
             without it a stale log there is discarded.
+        die_on_chunks, crash_chunks: fault injection (tests): chunks whose first worker dies, and chunks that
+            kill every worker that runs them.
 
     Returns:
         the stats (also written to ``stats.json``): attempts, successes, generation rate,
@@ -327,16 +344,17 @@ def generate(
     _load(sources, spec)  # the same checks the workers make (datagen info, signals, names)
     env_kwargs = dict(env_kwargs if env_kwargs is not None else (meta.get("env_args") or {}).get("env_kwargs") or {})
     job = dict(sources=str(sources), env=spec.env, env_kwargs=env_kwargs, spec=spec, seed=seed, method=method,
-               noise=noise, die_on_chunks=tuple(die_on_chunks))
+               noise=noise, die_on_chunks=tuple(die_on_chunks), crash_chunks=tuple(crash_chunks))
     max_attempts = max_attempts or (20 * num_demos if guarantee else num_demos)
-    log = _ChunkLog(out / ".chunks", resume=resume, key=dict(job, die_on_chunks=(), spec=repr(spec), chunk=chunk_size))
+    key = {k: v for k, v in job.items() if k != "crash_chunks"}  # the run's identity: what decides its data
+    log = _ChunkLog(out / ".chunks", resume=resume, key=dict(key, die_on_chunks=(), spec=repr(spec), chunk=chunk_size))
     pool = _RayPool(workers, ray_address) if backend == "ray" else _LocalPool(workers)
     good, good_inds, bad, bad_inds = [], [], [], []
     stats: dict[str, Any] = dict(method=method, task=spec.env, num_sources=None, attempts=0, successes=0,
                                  worker_failures=0, workers=workers, backend=backend, seed=seed)
     lengths, env_steps, t0, next_save = [], 0, time.perf_counter() - log.wall_s, save_every
     meta_out = {k: v for k, v in meta.items() if k != "demos"}
-    chunks_sent, running = 0, {}
+    chunks_sent, running, reruns = 0, {}, {}
     finished: dict[int, list] = {}  # chunks back from the workers, waiting for their turn
     next_chunk = 0  # the next chunk to fold into the outputs
 
@@ -390,12 +408,20 @@ def generate(
                 next_chunk += 1
             if lost:
                 stats["worker_failures"] += 1
-                pool.restart()
+                codes = pool.restart()
                 for f in list(running):  # the pool went down with them: resubmit everything in flight
                     lost.append(running.pop(f))
                 stats["chunks_rerun"] = stats.get("chunks_rerun", 0) + len(lost)
+                stats["last_worker_failure"] += f" (exit codes {codes}; negative: the killing signal)"
+                warnings.warn(f"generate: a worker died ({stats['last_worker_failure']}); re-running chunks "
+                              f"{sorted(lost)}", stacklevel=2)
                 for chunk in sorted(lost):  # in chunk order, whichever future reported the failure first
-                    send(chunk)
+                    reruns[chunk] = reruns.get(chunk, 0) + 1
+                    if reruns[chunk] > MAX_CHUNK_RERUNS:  # lost again and again: run it here, where an error
+                        finished[chunk] = _run_chunk(retry_job, chunk, chunk_size)  # raises instead of looping
+                        log.write(chunk, finished[chunk], time.perf_counter() - t0)
+                    else:
+                        send(chunk)
             _fill_stats(stats, good, lengths, env_steps, time.perf_counter() - t0)
             if progress is not None:
                 progress(dict(stats))
