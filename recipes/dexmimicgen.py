@@ -67,7 +67,7 @@ def main(cfg: Config) -> dict:
                           ordering=cfg.ordering)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
     horizon = cfg.horizon or spec.horizon
-    path = sources_file(cfg.sources, spec, out, horizon=horizon, seed=cfg.seed)
+    path = sources_file(cfg.sources, spec, out, horizon=horizon, seed=cfg.seed, resume=cfg.resume)
     env_kwargs = {**spec.env_kwargs, "horizon": horizon}
     try:
         stats = generate(path, cfg.generate, out, spec, env_kwargs=env_kwargs, workers=cfg.workers,

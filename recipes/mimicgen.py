@@ -66,7 +66,7 @@ def main(cfg: Config) -> dict:
         overrides["selection"] = cfg.strategy
     spec = dataclasses.replace(task_spec(cfg.task, **overrides), settle_tolerance=cfg.settle_tolerance)
     run = RunOutputs(cfg.out, cfg, total_env_steps=cfg.generate, logger=cfg.logger, resume=cfg.resume)
-    path = sources_file(cfg.sources, spec, out, horizon=cfg.horizon, seed=cfg.seed)
+    path = sources_file(cfg.sources, spec, out, horizon=cfg.horizon, seed=cfg.seed, resume=cfg.resume)
     try:
         stats = generate(path, cfg.generate, out, spec, env_kwargs={"horizon": cfg.horizon}, workers=cfg.workers,
                          backend=cfg.backend, ray_address=cfg.ray_address, seed=cfg.seed, max_attempts=cfg.max_attempts,

@@ -305,3 +305,17 @@ def test_a_chunk_that_kills_every_worker_runs_in_the_generating_process_instead_
     assert stats["worker_failures"] == 1 and stats["attempts"] == 2
     clean = generate(path, 2, tmp_path / "clean", task_spec("Lift"), workers=0, **kw)
     assert (stats["successes"], stats["env_steps"]) == (clean["successes"], clean["env_steps"])
+
+
+def test_resuming_a_run_that_recorded_its_sources_reads_them_back_instead_of_recording_over(lift_sources, tmp_path):
+    import shutil
+
+    from robozoo.collectors.mimicgen import sources_file
+
+    path, _, _ = lift_sources
+    shutil.copy(path, tmp_path / "sources.hdf5")
+    before = (tmp_path / "sources.hdf5").read_bytes()
+    assert sources_file("2", task_spec("Lift"), tmp_path, horizon=150, resume=True) == tmp_path / "sources.hdf5"
+    assert (tmp_path / "sources.hdf5").read_bytes() == before
+    with pytest.raises(ValueError, match=r"holds 2 sources, not --sources 5; resume with --sources"):
+        sources_file("5", task_spec("Lift"), tmp_path, horizon=150, resume=True)

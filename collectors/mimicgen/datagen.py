@@ -62,15 +62,24 @@ def collect_sources(env, expert, n: int, *, tail: int = 10, max_attempts: int | 
     return out
 
 
-def sources_file(sources: str, spec, out: str | os.PathLike, *, horizon: int, seed: int = 0) -> Path:
+def sources_file(sources: str, spec, out: str | os.PathLike, *, horizon: int, seed: int = 0,
+                 resume: bool = False) -> Path:
     """A recipe's ``--sources``: a count (record that many scripted-expert demos of ``spec.env`` to
-    ``out/sources.hdf5``, after checking the spec against the env) or an existing file's path."""
+    ``out/sources.hdf5``, after checking the spec against the env) or an existing file's path. With
+    ``resume``, the sources a count recorded before are read back, not recorded over (the chunks of
+    the run being resumed were generated from them)."""
     from ...envs import make_env
-    from ...replay import write_demos
+    from ...replay import read_demos, write_demos
     from ..experts import make_expert
 
     if not str(sources).isdigit():
         return Path(sources)
+    if resume and (Path(out) / "sources.hdf5").exists():
+        path = Path(out) / "sources.hdf5"
+        if (n := len(read_demos(path)[0])) != int(sources):
+            raise ValueError(f"--resume: {path} holds {n} sources, not --sources {sources}; "
+                             f"resume with --sources {path}, or drop --resume for a new run")
+        return path
     env = make_env(spec.env, horizon=horizon, **getattr(spec, "env_kwargs", {}))
     env.set_seed(seed)
     if isinstance(spec, MultiArmSpec):
