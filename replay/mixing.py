@@ -74,7 +74,10 @@ class SymmetricSampler:
         online_relabel: optional ``(rows, index) -> rows`` applied to the online rows (e.g.
             :class:`robozoo.replay.her.HindsightRelabel`: HER on the agent's own data).
 
-    Calling the sampler (or :meth:`sample`) returns ONE flat TensorDict of batch ``[B]``.
+    Calling the sampler (or :meth:`sample`) returns ONE flat TensorDict of batch ``[B]``;
+    :meth:`sample_many` returns ``G`` of them as one ``[G, B]`` TensorDict, drawn with one index draw
+    and one gather per buffer (what :class:`robozoo.trainers.Updater` asks for per env step: the
+    ``G`` small draws cost a quarter of an RLPD critic step on a CPU).
 
     >>> from tensordict import TensorDict
     >>> offline = make_online_buffer(100)
@@ -120,7 +123,19 @@ class SymmetricSampler:
 
     def sample(self) -> TensorDictBase:
         """One batch: ``n_offline`` offline rows, then ``n_online`` online rows, and the ``flag_key`` column."""
-        parts = [self._draw(name, buffer, n) for name, buffer, n in
+        return self.sample_many(1)[0]
+
+    def sample_many(self, num_batches: int) -> TensorDictBase:
+        """``G = num_batches`` batches as one ``[G, B]`` TensorDict; batch ``g`` is ``out[g]``, split as :meth:`sample`.
+
+        One index draw per buffer (``G·n_offline`` offline, then ``G·n_online`` online, with the sampler's
+        generator) and one gather each; batch ``g`` holds rows ``g·n .. (g+1)·n − 1`` of each draw. ``G = 1``
+        is :meth:`sample` (the same draws from the same RNG state).
+        """
+        if num_batches < 1:
+            raise ValueError(f"SymmetricSampler.sample_many: num_batches must be >= 1, got {num_batches}")
+        G = num_batches
+        parts = [self._draw(name, buffer, n * G) for name, buffer, n in
                  (("offline", self.offline, self.n_offline), ("online", self.online, self.n_online)) if n > 0]
         if self.keys is None:
             common = set(parts[0].keys(True, True))
@@ -136,12 +151,23 @@ class SymmetricSampler:
             if dropped:  # said once, when the keys are settled: a key only one buffer has cannot be in a batch
                 warnings.warn(f"SymmetricSampler: {dropped} are in only one of the offline / online buffers and are "
                               "left out of every batch; write them to both, or pass keys= to choose", stacklevel=2)
-        parts = [p.select(*self.keys) for p in parts]
-        batch = torch.cat(parts) if len(parts) > 1 else parts[0]
-        batch.set(self.flag_key, self._flag.clone())
+        parts = [p.select(*self.keys).reshape(G, -1) for p in parts]  # [G·n] -> [G, n]: batch g's rows of this buffer
+        batch = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+        batch.set(self.flag_key, self._flag.expand(G, -1, -1).clone())
         return batch
 
     __call__ = sample
+
+    def state_dict(self) -> dict:
+        """The index generator's state (None: the sampler draws from torch's global RNG, checkpointed with the run)."""
+        return {"generator": None if self.generator is None else self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if (state.get("generator") is None) != (self.generator is None):
+            raise ValueError("SymmetricSampler.load_state_dict: the checkpoint's sampler and this one differ in having "
+                             "their own generator; build the sampler as the checkpointed run did")
+        if self.generator is not None:
+            self.generator.set_state(state["generator"])
 
     def __repr__(self) -> str:
         return (f"SymmetricSampler(batch_size={self.batch_size}, offline_ratio={self.offline_ratio}, "

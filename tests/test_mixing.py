@@ -123,3 +123,66 @@ def test_seeded_buffer_holds_the_prior_data_then_the_online_data():
     assert abs(share - 20 / 50) < 0.05  # uniform over the seeded buffer: the prior share dilutes
     with pytest.raises(ValueError, match="larger capacity"):
         seed_online_buffer(make_online_buffer(10), transitions(20, 1.0))
+
+
+def _indexed(n, offset):
+    """``n`` transitions whose observation[0] is its row index + ``offset`` (a batch row tells its source and row)."""
+    return transitions(n, 0.0).update({"observation": (torch.arange(n, dtype=torch.float32)[:, None] + offset).expand(n, 2)})
+
+
+@pytest.mark.parametrize("B,r,G", [(256, 0.5, 20), (255, 0.5, 3), (10, 0.3, 5), (7, 1.0, 2), (7, 0.0, 2)])
+def test_sample_many_gives_G_batches_each_with_the_exact_split(B, r, G):
+    offline = make_offline_buffer(episodes_to_transitions([_indexed(50, 1000.0)]))
+    online = make_online_buffer(100)
+    online.extend(_indexed(40, 0.0))
+    sampler = SymmetricSampler(offline if r > 0 else None, online if r < 1 else None, batch_size=B, offline_ratio=r)
+    n_off, n_on = symmetric_split(B, r)
+    many = sampler.sample_many(G)
+    assert many.batch_size == (G, B)
+    for g in range(G):
+        source = many[g]["observation"][:, 0]
+        assert bool((source[:n_off] >= 1000).all()) and bool((source[n_off:] < 1000).all())
+        assert torch.equal(many[g]["is_demo"].squeeze(-1), source >= 1000)
+    with pytest.raises(ValueError, match="num_batches must be >= 1"):
+        sampler.sample_many(0)
+
+
+def test_sample_many_draws_once_per_buffer_and_one_batch_is_sample():
+    """One index draw per buffer for all G batches (batch g holds rows g*n..(g+1)*n-1 of each draw), with the
+    RNG stream a seeded run had: G = 1 is exactly sample(), the draws of the single-batch sampler."""
+    offline = make_offline_buffer(episodes_to_transitions([_indexed(50, 1000.0)]))
+    online = make_online_buffer(100)
+    online.extend(_indexed(40, 0.0))
+    sampler = SymmetricSampler(offline, online, batch_size=8, offline_ratio=0.5)
+    torch.manual_seed(0)
+    many = sampler.sample_many(3)
+    torch.manual_seed(0)
+    off, on = torch.randint(50, (12,)), torch.randint(40, (12,))
+    for g in range(3):
+        expected = torch.cat([off[4 * g:4 * g + 4] + 1000.0, on[4 * g:4 * g + 4].float()])
+        assert torch.equal(many[g]["observation"][:, 0], expected)
+    torch.manual_seed(1)
+    one = sampler.sample()
+    torch.manual_seed(1)
+    assert torch.equal(one["observation"], sampler.sample_many(1)[0]["observation"])
+    torch.manual_seed(1)
+    assert torch.equal(one["observation"][:, 0], torch.cat([torch.randint(50, (4,)) + 1000.0, torch.randint(40, (4,)).float()]))
+
+
+def test_the_updater_asks_a_sampler_once_per_env_step_and_the_generator_state_round_trips():
+    from robozoo.agents import EnsembleCritic, RLPDLoss, make_actor
+    from robozoo.trainers import Updater
+
+    offline = make_offline_buffer(transitions(50, 1.0, demo=True))
+    sampler = SymmetricSampler(offline, online_buffer(40, 0.0), batch_size=6, generator=torch.Generator().manual_seed(3))
+    calls = []
+    many = sampler.sample_many
+    sampler.sample_many = lambda G: calls.append(G) or many(G)
+    Updater(RLPDLoss(make_actor(2, 1, hidden=(8,)), EnsembleCritic(2, 1, num_qs=2, hidden=8)), utd_ratio=4).step(sampler)
+    assert calls == [4]
+    state = sampler.state_dict()
+    first = sampler()["observation"]
+    sampler.load_state_dict(state)
+    assert torch.equal(sampler()["observation"], first)
+    with pytest.raises(ValueError, match="differ in having their own generator"):
+        SymmetricSampler(offline, online_buffer(4), batch_size=6).load_state_dict(state)

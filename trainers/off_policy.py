@@ -148,6 +148,7 @@ class Trainer:
             "online_buffer": self.online.state_dict(),
             "policy": self.policy.state_dict() if isinstance(self.policy, nn.Module) else None,
             "writer": self.writer.state_dict() if hasattr(self.writer, "state_dict") else None,
+            "sampler": self.sampler.state_dict() if hasattr(self.sampler, "state_dict") else None,
             "env_steps": self.env_steps,
             "episodes": self.episodes,
             "history": self.history,
@@ -172,6 +173,8 @@ class Trainer:
             self.policy.load_state_dict(state["policy"])
         if state["writer"] is not None and hasattr(self.writer, "load_state_dict"):
             self.writer.load_state_dict(state["writer"])
+        if state.get("sampler") is not None and hasattr(self.sampler, "load_state_dict"):
+            self.sampler.load_state_dict(state["sampler"])  # its own generator's stream, if it has one
         self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
         if "rng" in state:
             set_global_rng_state(state["rng"])

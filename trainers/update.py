@@ -283,15 +283,18 @@ class Updater:
         """The update for one env step: ``G`` critic steps on ``G`` fresh minibatches, then the actor and α.
 
         Args:
-            sample: returns a fresh minibatch TensorDict per call (e.g. a
-                :class:`robozoo.replay.mixing.SymmetricSampler`).
+            sample: returns a fresh minibatch TensorDict per call; one with ``sample_many(G)`` (a
+                :class:`robozoo.replay.mixing.SymmetricSampler`) is asked once for all ``G`` minibatches
+                of the env step, as a ``[G, B]`` TensorDict (one index draw and gather per buffer).
 
         Returns:
             ``{"loss/critic": ..., "loss/actor": ..., "loss/alpha": ..., "train/...": ...}``, detached
             0-d tensors from the last critic step and the actor/temperature step.
         """
-        for _ in range(self.utd_ratio):
-            td = sample()
+        many = getattr(sample, "sample_many", None)
+        batches = many(self.utd_ratio).unbind(0) if many is not None else None
+        for g in range(self.utd_ratio):
+            td = batches[g] if batches is not None else sample()
             out = self.critic_step(td)
         self.num_steps += 1
         if self.actor_optimizer is not None and self.num_steps % self.actor_every == 0:
