@@ -7,9 +7,15 @@ one actor step and one temperature step. ``*_steps_per_s`` = critic gradient ste
 second = G / (seconds per update); torchrl's ``REDQLoss`` does critic + actor + α in every
 step (its design), so its rate counts full updates.
 
-Keys: ``robozoo_steps_per_s`` is robozoo's fastest configuration (``robozoo_config``:
-``robozoo_compiled`` = ``Updater(compile=True)``, or ``robozoo_eager`` = the default
-``Updater`` with fused Adam, under ``--no-compile``). Every variant also has its own
+Keys: ``robozoo_steps_per_s`` is the recipes' path (``robozoo_config``): ``Updater(compile=True)``
+drawing its minibatches from two torchrl buffers through :class:`~robozoo.replay.SymmetricSampler`
+(``robozoo_compiled_with_sampler``; ``robozoo_with_sampler`` eager under ``--no-compile``);
+``robozoo_sampler_free_steps_per_s`` is the same update on pre-built minibatches
+(``robozoo_compiled``, or ``robozoo_eager`` = the default ``Updater`` with fused Adam). ``vs_torchrl_redq`` is
+the headline over torchrl's ``REDQLoss``. ``split_ms_per_critic_step`` times the eager
+recipes' path part by part (one env step's ``sample_many(G)`` / G, forward + backward, Adam,
+Polyak, and the actor + α step / G; best of the rounds), ``sampling_fraction`` the sample's share
+of their sum. Every variant also has its own
 ``<variant>_steps_per_s``: ``robozoo_eager``; ``robozoo_foreach_adam`` (foreach instead of
 fused Adam); ``robozoo_no_malloc_tune`` (glibc's default allocator thresholds, i.e.
 without :func:`~robozoo.trainers.tune_malloc`; it runs in a spawned child process, in turn
@@ -19,8 +25,7 @@ and ``torchrl_redq_steps_per_s`` are the baselines; ``roofline_fraction`` = achi
 matmul FLOP/s of the headline variant / ``matmul_gflops``.
 
 Every variant runs in this process on the same pre-built minibatches (sampling excluded,
-except ``robozoo_with_sampler``, which draws from two torchrl buffers through
-:class:`~robozoo.replay.SymmetricSampler`), interleaved round by round, and each rate is
+except the ``*_with_sampler`` ones), interleaved round by round, and each rate is
 the best update of ``--rounds`` x ``--updates`` (best-of-N), so background load hits
 every variant alike. ``matmul_gflops`` is the best fp32 square matmul (1024 and 2048) of
 the same rounds.
@@ -104,6 +109,39 @@ def robozoo_update(batches, *, adam_impl: str = "fused", compile: bool = False, 
     updater = Updater(loss, utd_ratio=G, tau=TAU, lr=LR, adam_impl=adam_impl, compile=compile)
     sample = sampler if sampler is not None else cycler(batches)
     return lambda: updater.step(sample)
+
+
+def time_split(batches, sampler) -> dict[str, float]:
+    """Seconds per critic step of each part of one eager update on the recipes' path (see the module docstring)."""
+    from robozoo.trainers.update import soft_update_
+
+    torch.manual_seed(0)
+    loss = RLPDLoss(make_actor(OBS, ACT), EnsembleCritic(OBS, ACT, num_qs=E, hidden=H, depth=2), num_min_qs=Z, gamma=GAMMA)
+    updater = Updater(loss, utd_ratio=G, tau=TAU, lr=LR)
+
+    def one() -> dict[str, float]:
+        t = {"sample": 0.0, "forward_backward": 0.0, "adam": 0.0, "polyak": 0.0, "actor_alpha": 0.0}
+        t0 = time.perf_counter()
+        minibatches = sampler.sample_many(G).unbind(0)
+        t["sample"] = time.perf_counter() - t0
+        for td in minibatches:
+            t0 = time.perf_counter()
+            updater.critic_optimizer.zero_grad(set_to_none=True)
+            updater._critic_loss(td).get("loss_critic").backward()
+            t1 = time.perf_counter()
+            updater.critic_optimizer.step()
+            t2 = time.perf_counter()
+            soft_update_(updater._targets, updater._sources, TAU)
+            t3 = time.perf_counter()
+            t["forward_backward"] += t1 - t0
+            t["adam"] += t2 - t1
+            t["polyak"] += t3 - t2
+        t0 = time.perf_counter()
+        updater.actor_step(td)
+        t["actor_alpha"] = time.perf_counter() - t0
+        return {k: v / G for k, v in t.items()}
+
+    return one
 
 
 def sampler_over_buffers(batches):
@@ -274,6 +312,9 @@ def main() -> None:
         variants["robozoo_compiled"] = robozoo_update(batches, compile=True)
         variants["robozoo_compiled"]()
         compile_s = time.perf_counter() - t
+        variants["robozoo_compiled_with_sampler"] = robozoo_update(batches, compile=True, sampler=sampler_over_buffers(batches))
+    split = None if args.quick else time_split(batches, sampler_over_buffers(batches))
+    best_split: dict[str, float] = {}
     untuned = None if args.quick else Untuned(args.threads)
     steps = {k: 1 if k == "torchrl_redq" else G for k in variants}
     best = {k: float("inf") for k in variants}
@@ -286,6 +327,10 @@ def main() -> None:
         peak = max(peak, matmul_rate())
         if untuned is not None:
             best_untuned = min(best_untuned, untuned.time(args.updates))
+        if split is not None:
+            for _ in range(args.updates):
+                for part, sec in split().items():
+                    best_split[part] = min(best_split.get(part, float("inf")), sec)
         for name, f in variants.items():
             if name == "robozoo_1thread":
                 torch.set_num_threads(1)
@@ -299,9 +344,12 @@ def main() -> None:
         untuned.close()
     rate = {k: steps[k] / best[k] for k in variants}
     fl = flops()
-    headline = "robozoo_compiled" if "robozoo_compiled" in rate else "robozoo_eager"
+    headline = next(k for k in ("robozoo_compiled_with_sampler", "robozoo_with_sampler", "robozoo_eager") if k in rate)
+    free = "robozoo_compiled" if "robozoo_compiled" in rate else "robozoo_eager"
     out = {
         "robozoo_steps_per_s": round(rate[headline], 1),
+        "robozoo_sampler_free_steps_per_s": round(rate[free], 1),
+        "vs_torchrl_redq": round(rate[headline] / rate["torchrl_redq"], 2) if "torchrl_redq" in rate else None,
         "loop_steps_per_s": round(rate["loop"], 1) if "loop" in rate else None,
         "torchrl_redq_steps_per_s": round(rate["torchrl_redq"], 1) if "torchrl_redq" in rate else None,
         "matmul_gflops": round(peak, 1),
@@ -317,6 +365,9 @@ def main() -> None:
     out["robozoo_eager_roofline_fraction"] = round(rate["robozoo_eager"] * fl["update_gflop"] / peak, 3)
     if compile_s is not None:
         out["compile_warmup_s"] = round(compile_s, 1)
+    if best_split:
+        out["split_ms_per_critic_step"] = {k: round(1e3 * v, 3) for k, v in best_split.items()}
+        out["sampling_fraction"] = round(best_split["sample"] / sum(best_split.values()), 3)
     out |= {"update_gflop_issue_rule": round(fl["update_gflop_issue_rule"], 4), "threads": args.threads,
             "rounds": args.rounds, "loadavg_1min_before_after": [round(load0, 2), round(os.getloadavg()[0], 2)],
             "torch": torch.__version__, "E": E, "Z": Z, "B": B, "hidden": [H, H], "obs": OBS, "act": ACT, "G": G}
