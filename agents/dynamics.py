@@ -439,8 +439,9 @@ class NNDynamics(LearnedDynamics):
         bootstrap: resample the data per member (only with ``E > 1``).
         input_dims: see :class:`LearnedDynamics`.
         seed: initialisation, bootstraps and minibatches (drawn on the CPU: the same fit on every device).
-        device: where the MLPs train and predict (``"cuda"``: a GPU); inputs and outputs stay on
-            the caller's device, so a CPU planner can query a GPU model.
+        device: where the MLPs train (``"cuda"``: a GPU) and then predict, until the model is moved
+            (``.to()``; torchrl's model-based env moves it to its own device); ``predict`` takes and
+            returns CPU tensors, so a CPU planner can query a GPU model.
     """
 
     name = "nn"
@@ -501,11 +502,13 @@ class NNDynamics(LearnedDynamics):
             opt.zero_grad()
             loss.backward()
             opt.step()
-            self.fit_losses.append(loss.item())
+            self.fit_losses.append(loss.detach())
+        self.fit_losses = torch.stack(self.fit_losses).tolist() if self.fit_losses else []  # one device sync
         self.eval()
 
     def _predict(self, x: Tensor, with_std: bool) -> tuple[Tensor, Tensor | None]:
-        mean, logvar = self._net(x.to(self.device))  # [E, M, D']
+        # the layers' device, not self.device: torchrl's ModelBasedEnvBase moves its world model to the env's
+        mean, logvar = self._net(x.to(next(self.layers.parameters()).device))  # [E, M, D']
         mu = mean.mean(0)
         if not with_std or (self.E == 1 and logvar is None):
             return mu.to(x.device), None

@@ -107,7 +107,9 @@ class SymmetricSampler:
         flag[: self.n_offline] = True
         self._flag = flag
 
-    def _draw(self, name: str, buffer: ReplayBuffer, n: int) -> TensorDictBase:
+    def _draw(self, name: str, buffer: ReplayBuffer, n: int, groups: int = 1) -> TensorDictBase:
+        """``groups · n`` rows drawn uniformly with replacement (one draw, one gather); the online relabel
+        sees each group of ``n`` apart, as it would one batch's rows."""
         size = len(buffer)
         if size == 0:
             other = "1 (offline only)" if name == "online" else "0 (online only)"
@@ -116,10 +118,11 @@ class SymmetricSampler:
             raise RuntimeError(f"SymmetricSampler: the {name} buffer is empty but each batch needs {n} of its "
                                f"{self.batch_size} transitions from it (offline_ratio={self.offline_ratio}); "
                                f"{hint}, or set offline_ratio={other}")
-        idx = torch.randint(size, (n,), generator=self.generator)
+        idx = torch.randint(size, (groups * n,), generator=self.generator)
+        rows = buffer[idx]
         if name == "online" and self.online_relabel is not None:
-            return self.online_relabel(buffer[idx], idx)
-        return buffer[idx]
+            return torch.cat([self.online_relabel(rows[g * n:(g + 1) * n], idx[g * n:(g + 1) * n]) for g in range(groups)])
+        return rows
 
     def sample(self) -> TensorDictBase:
         """One batch: ``n_offline`` offline rows, then ``n_online`` online rows, and the ``flag_key`` column."""
@@ -135,7 +138,7 @@ class SymmetricSampler:
         if num_batches < 1:
             raise ValueError(f"SymmetricSampler.sample_many: num_batches must be >= 1, got {num_batches}")
         G = num_batches
-        parts = [self._draw(name, buffer, n * G) for name, buffer, n in
+        parts = [self._draw(name, buffer, n, G) for name, buffer, n in
                  (("offline", self.offline, self.n_offline), ("online", self.online, self.n_online)) if n > 0]
         if self.keys is None:
             common = set(parts[0].keys(True, True))

@@ -94,3 +94,11 @@ def test_the_nn_dynamics_on_the_cpu_device_is_the_default_model():
     model, mean, std = _nn_fit("cpu")
     assert NNDynamics().device == torch.device("cpu") and torch.isfinite(mean).all()
     assert (std[:, model.learned_dims] > 0).all() and (std[:, ~model.learned_dims] == 0).all()
+
+
+@needs_cuda
+def test_mbrl_nn_model_trains_on_cuda_and_plans(tmp_path):
+    from robozoo.recipes import mbrl_arm
+
+    summary = mbrl_arm.main(mbrl_arm.Config(smoke=True, device="cuda", model="nn", out=str(tmp_path / "nn")))
+    assert 0.0 <= summary["success_rate"] <= 1.0

@@ -186,3 +186,17 @@ def test_the_updater_asks_a_sampler_once_per_env_step_and_the_generator_state_ro
     assert torch.equal(sampler()["observation"], first)
     with pytest.raises(ValueError, match="differ in having their own generator"):
         SymmetricSampler(offline, online_buffer(4), batch_size=6).load_state_dict(state)
+
+
+def test_the_online_relabel_sees_each_of_the_G_minibatches_apart():
+    offline = make_offline_buffer(transitions(50, 1.0, demo=True))
+    seen = []
+
+    def relabel(rows, idx):
+        seen.append(len(idx))
+        rows.set(("next", "reward"), torch.ones(len(idx), 1))
+        return rows
+
+    sampler = SymmetricSampler(offline, online_buffer(40, 0.0), batch_size=8, online_relabel=relabel)
+    many = sampler.sample_many(5)
+    assert seen == [4] * 5 and bool((many["next", "reward"][:, 4:] == 1).all())

@@ -38,7 +38,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..collectors import evaluate
 from ..common.config import global_rng_state, set_global_rng_state
 from ..common.run import RunOutputs
-from ..replay.mixing import grow_loaded_buffer
+from ..replay.mixing import SymmetricSampler, grow_loaded_buffer
 from ..replay.offline import TRANSITION_KEYS
 from .action_log import ActionLog, replay_actions
 from .update import Updater
@@ -148,7 +148,7 @@ class Trainer:
             "online_buffer": self.online.state_dict(),
             "policy": self.policy.state_dict() if isinstance(self.policy, nn.Module) else None,
             "writer": self.writer.state_dict() if hasattr(self.writer, "state_dict") else None,
-            "sampler": self.sampler.state_dict() if hasattr(self.sampler, "state_dict") else None,
+            "sampler": self.sampler.state_dict() if isinstance(self.sampler, SymmetricSampler) else None,
             "env_steps": self.env_steps,
             "episodes": self.episodes,
             "history": self.history,
@@ -173,7 +173,7 @@ class Trainer:
             self.policy.load_state_dict(state["policy"])
         if state["writer"] is not None and hasattr(self.writer, "load_state_dict"):
             self.writer.load_state_dict(state["writer"])
-        if state.get("sampler") is not None and hasattr(self.sampler, "load_state_dict"):
+        if state.get("sampler") is not None and isinstance(self.sampler, SymmetricSampler):
             self.sampler.load_state_dict(state["sampler"])  # its own generator's stream, if it has one
         self.env_steps, self.episodes, self.history = state["env_steps"], state["episodes"], list(state["history"])
         if "rng" in state:

@@ -179,6 +179,20 @@ def _run_chunk(job: dict, chunk: int, n: int) -> list[tuple]:
     return out
 
 
+def _in_this_process(fn, *args):
+    """``fn(*args)`` here, as a worker would run it, with this process's thread settings restored after
+    (a worker pins one thread); the env it builds stays cached for the next such call."""
+    threads, omp = torch.get_num_threads(), os.environ.get("OMP_NUM_THREADS")
+    try:
+        return fn(*args)
+    finally:
+        torch.set_num_threads(threads)
+        if omp is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = omp
+
+
 def _exit_with_parent(parent: int) -> None:
     """A worker's initializer: exit once the process that started it is gone. A generator killed by
     SIGTERM/SIGKILL runs no cleanup, and its spawn workers went on generating for nothing (found:
@@ -230,7 +244,10 @@ class _LocalPool:
 
     def restart(self) -> list[int]:
         """A new pool; returns the exit codes of the workers that died (negative: the signal that killed one)."""
-        dead = [p.exitcode for p in (getattr(self.pool, "_processes", None) or {}).values() if p.exitcode is not None]
+        import signal
+
+        dead = [p.exitcode for p in (getattr(self.pool, "_processes", None) or {}).values()
+                if p.exitcode not in (None, -signal.SIGTERM)]  # SIGTERM: the broken pool stopping the survivors
         self.pool.shutdown(wait=False, cancel_futures=True)
         self.pool = self._new()
         return dead
@@ -424,13 +441,16 @@ def generate(
                 stats["last_worker_failure"] += f" (exit codes {codes}; negative: the killing signal)"
                 warnings.warn(f"generate: a worker died ({stats['last_worker_failure']}); re-running chunks "
                               f"{sorted(lost)}", stacklevel=2)
-                for chunk in sorted(lost):  # in chunk order, whichever future reported the failure first
+                for chunk in lost:
                     reruns[chunk] = reruns.get(chunk, 0) + 1
-                    if reruns[chunk] > MAX_CHUNK_RERUNS:  # lost again and again: run it here, where an error
-                        finished[chunk] = _run_chunk(retry_job, chunk, chunk_size)  # raises instead of looping
-                        log.write(chunk, finished[chunk], time.perf_counter() - t0)
-                    else:
-                        send(chunk)
+                # in chunk order, whichever future reported the failure first; a chunk lost again and again
+                # (with its neighbours in flight: a worker's death takes them all) runs here, where an error
+                # raises instead of looping, after the others are back on the new pool
+                for chunk in sorted(c for c in lost if reruns[c] <= MAX_CHUNK_RERUNS):
+                    send(chunk)
+                for chunk in sorted(c for c in lost if reruns[c] > MAX_CHUNK_RERUNS):
+                    finished[chunk] = _in_this_process(_run_chunk, retry_job, chunk, chunk_size)
+                    log.write(chunk, finished[chunk], time.perf_counter() - t0)
             _fill_stats(stats, good, lengths, env_steps, time.perf_counter() - t0)
             if progress is not None:
                 progress(dict(stats))
