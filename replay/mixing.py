@@ -133,7 +133,8 @@ class SymmetricSampler:
 
         One index draw per buffer (``G·n_offline`` offline, then ``G·n_online`` online, with the sampler's
         generator) and one gather each; batch ``g`` holds rows ``g·n .. (g+1)·n − 1`` of each draw. ``G = 1``
-        is :meth:`sample` (the same draws from the same RNG state).
+        is :meth:`sample` (the same draws from the same RNG state); for ``G > 1`` the rows differ from ``G``
+        calls of :meth:`sample` (all offline indices are drawn before the online ones), a seeded run repeats.
         """
         if num_batches < 1:
             raise ValueError(f"SymmetricSampler.sample_many: num_batches must be >= 1, got {num_batches}")
