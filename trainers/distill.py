@@ -134,11 +134,11 @@ def distill_actor(dataset: TensorDictBase, *, hidden: Sequence[int] = (256, 256)
         net = ActorNetwork(obs.shape[-1], act.shape[-1], hidden=hidden, low=low, high=high, obs_mean=obs[train].mean(0),
                            obs_std=torch.where(std > 1e-6, std, torch.ones_like(std)))
     device = torch.device(device)
-    net, obs, act, train_d = net.to(device), obs.to(device), act.to(device), train.to(device)
+    net, obs, act, train, val = net.to(device), obs.to(device), act.to(device), train.to(device), val.to(device)
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     losses = []
     for _ in range(steps):
-        idx = train_d[torch.randint(len(train), (min(batch_size, len(train)),), generator=g).to(device)]
+        idx = train[torch.randint(len(train), (min(batch_size, len(train)),), generator=g).to(device)]
         loss = (net(obs[idx]) - act[idx]).square().mean()
         opt.zero_grad()
         loss.backward()
@@ -146,7 +146,7 @@ def distill_actor(dataset: TensorDictBase, *, hidden: Sequence[int] = (256, 256)
         losses.append(loss.detach())
     losses = torch.stack(losses).tolist() if losses else []  # one device sync, not one per step
     with torch.no_grad():
-        train_mse = float((net(obs[train_d]) - act[train_d]).square().mean())
-        val_mse = float((net(obs[val.to(device)]) - act[val.to(device)]).square().mean()) if n_val else None
+        train_mse = float((net(obs[train]) - act[train]).square().mean())
+        val_mse = float((net(obs[val]) - act[val]).square().mean()) if n_val else None
     net = net.cpu().eval()
     return DistillResult(TensorDictModule(net, in_keys=["observation"], out_keys=["action"]), train_mse, val_mse, losses)

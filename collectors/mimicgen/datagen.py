@@ -69,14 +69,16 @@ def sources_file(sources: str, spec, out: str | os.PathLike, *, horizon: int, se
     ``resume``, the sources a count recorded before are read back, not recorded over (the chunks of
     the run being resumed were generated from them)."""
     from ...envs import make_env
-    from ...replay import read_demos, write_demos
+    from ...replay import write_demos
     from ..experts import make_expert
 
     if not str(sources).isdigit():
         return Path(sources)
     if resume and (Path(out) / "sources.hdf5").exists():
         path = Path(out) / "sources.hdf5"
-        if (n := len(read_demos(path)[0])) != int(sources):
+        with h5py.File(path, "r") as f:  # a count, not the demos: the workers read them
+            n = len(f["data"])
+        if n != int(sources):
             raise ValueError(f"--resume: {path} holds {n} sources, not --sources {sources}; "
                              f"resume with --sources {path}, or drop --resume for a new run")
         return path
@@ -372,8 +374,9 @@ def generate(
     job = dict(sources=str(sources), env=spec.env, env_kwargs=env_kwargs, spec=spec, seed=seed, method=method,
                noise=noise, die_on_chunks=tuple(die_on_chunks), crash_chunks=tuple(crash_chunks))
     max_attempts = max_attempts or (20 * num_demos if guarantee else num_demos)
-    key = {k: v for k, v in job.items() if k != "crash_chunks"}  # the run's identity: what decides its data
-    log = _ChunkLog(out / ".chunks", resume=resume, key=dict(key, die_on_chunks=(), spec=repr(spec), chunk=chunk_size))
+    key = dict(job, die_on_chunks=(), spec=repr(spec), chunk=chunk_size)  # the run's identity: what decides its data
+    del key["crash_chunks"]  # (fault injection is not; the key stays the one earlier runs' logs hold)
+    log = _ChunkLog(out / ".chunks", resume=resume, key=key)
     pool = _RayPool(workers, ray_address) if backend == "ray" else _LocalPool(workers)
     good, good_inds, bad, bad_inds = [], [], [], []
     stats: dict[str, Any] = dict(method=method, task=spec.env, num_sources=None, attempts=0, successes=0,
